@@ -1,0 +1,7 @@
+"""mapreplay: map-based experience replay (GWR-R) for off-policy reinforcement learning."""
+
+from mapreplay.memory import Batch, FIFOReplay, GWRReplay, MemoryFileError, ReplayMemory
+
+__version__ = "0.1.0"
+
+__all__ = ["Batch", "FIFOReplay", "GWRReplay", "MemoryFileError", "ReplayMemory", "__version__"]

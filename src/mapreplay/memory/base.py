@@ -1,0 +1,182 @@
+"""What every replay memory shares: the batch type, the protocol the agent sees, input checks,
+and the file format (``.npz`` with a JSON header; no pickle)."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+
+if TYPE_CHECKING:  # torch is only needed by callers of Batch.to_torch
+    import torch
+
+
+class Batch(NamedTuple):
+    """A sampled mini-batch, all ``float32``: states ``(B, d)``, actions ``(B, A)``,
+    next_states ``(B, d)``, rewards ``(B, 1)``, dones ``(B, 1)``."""
+
+    states: np.ndarray
+    actions: np.ndarray
+    next_states: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+
+    def to_torch(self, device: str | torch.device = "cpu") -> tuple[torch.Tensor, ...]:
+        """The same five arrays as torch tensors on ``device`` (zero-copy on the CPU)."""
+        import torch
+
+        return tuple(torch.as_tensor(a, device=device) for a in self)
+
+
+@runtime_checkable
+class ReplayMemory(Protocol):
+    """All an agent or a training loop needs from a memory."""
+
+    state_dim: int
+    action_dim: int
+
+    def add(
+        self, state: Any, action: Any, next_state: Any, reward: float, done: float
+    ) -> None: ...
+
+    def sample(self, batch_size: int) -> Batch: ...
+
+    def __len__(self) -> int: ...
+
+    @property
+    def nbytes(self) -> int: ...
+
+    def save(self, path: str | os.PathLike[str]) -> None: ...
+
+
+class MemoryFileError(ValueError):
+    """A file that is not a saved memory of the expected kind, or is damaged."""
+
+
+# ---------------------------------------------------------------------------------------------
+# input checks: each returns a clean float32 value or raises ValueError saying what was expected
+
+
+def check_vector(name: str, value: Any, dim: int) -> np.ndarray:
+    """``value`` as a finite float32 vector of shape ``(dim,)``."""
+    try:
+        arr = np.asarray(value, dtype=np.float32)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric vector of shape ({dim},); got {value!r}") from exc
+    if arr.shape != (dim,):
+        raise ValueError(f"{name} must have shape ({dim},); got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite; got NaN or infinite values in {arr.tolist()}")
+    return arr
+
+
+def check_scalar(name: str, value: Any) -> float:
+    """``value`` as a finite Python float."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a finite number; got {value!r}") from exc
+    if arr.size != 1:
+        raise ValueError(f"{name} must be a single number; got shape {arr.shape}")
+    out = float(arr.reshape(()))
+    if not np.isfinite(out):
+        raise ValueError(f"{name} must be finite; got {out}")
+    return out
+
+
+def check_done(value: Any) -> float:
+    """``value`` as 0.0 or 1.0 (a bool or the numbers 0 and 1)."""
+    out = check_scalar("done", value)
+    if out not in (0.0, 1.0):
+        raise ValueError(f"done must be 0/1 or a bool (terminated); got {out}")
+    return out
+
+
+def check_batch_size(batch_size: Any) -> int:
+    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+        raise ValueError(f"batch_size must be a positive integer; got {batch_size!r}")
+    return int(batch_size)
+
+
+def check_dim(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a positive integer; got {value!r}")
+    return int(value)
+
+
+# ---------------------------------------------------------------------------------------------
+# random-generator state as JSON (PCG64 holds 128-bit integers, too wide for an int64 array)
+
+
+def rng_state_json(rng: np.random.Generator) -> str:
+    return json.dumps(rng.bit_generator.state)
+
+
+def rng_from_json(text: str) -> np.random.Generator:
+    state = json.loads(text)
+    bit_gen = getattr(np.random, state["bit_generator"])()
+    bit_gen.state = state
+    return np.random.Generator(bit_gen)
+
+
+# ---------------------------------------------------------------------------------------------
+# the file format: one .npz, arrays plus a JSON header under "meta"; written atomically
+
+
+def save_npz_atomic(path: str | os.PathLike[str], meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` and ``meta`` to ``path`` via a temporary file and a rename, so a crash
+    mid-save never leaves a broken file where a good one was."""
+    path = Path(path)
+    if path.suffix != ".npz":  # np.savez would append .npz and the rename would miss it
+        raise ValueError(f"memory files must end in .npz; got {str(path)!r}")
+    if "meta" in arrays:
+        raise ValueError("'meta' is reserved for the header")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, meta=np.array(json.dumps(meta)), **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_npz(path: str | os.PathLike[str], kind: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Read a file written by :func:`save_npz_atomic`; ``MemoryFileError`` unless it is a
+    complete memory file of ``kind``."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except FileNotFoundError:
+        raise
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
+        raise MemoryFileError(f"{str(path)!r} is not a readable memory file ({exc})") from exc
+    if "meta" not in arrays:
+        raise MemoryFileError(f"{str(path)!r} is not a mapreplay memory file (no header)")
+    try:
+        meta = json.loads(str(arrays.pop("meta")))
+    except json.JSONDecodeError as exc:
+        raise MemoryFileError(f"{str(path)!r} has a damaged header ({exc})") from exc
+    if not isinstance(meta, dict) or meta.get("kind") != kind:
+        got = meta.get("kind") if isinstance(meta, dict) else None
+        raise MemoryFileError(f"{str(path)!r} holds a {got!r}, expected a {kind!r} memory file")
+    return meta, arrays
+
+
+def require_arrays(path: Any, arrays: dict[str, np.ndarray], shapes: dict[str, tuple[int | None, ...]]) -> None:
+    """Every named array present with the given shape (``None`` = any length)."""
+    for name, shape in shapes.items():
+        if name not in arrays:
+            raise MemoryFileError(f"{str(path)!r} lacks the array {name!r}; the file is incomplete")
+        got = arrays[name].shape
+        if len(got) != len(shape) or any(s is not None and s != g for s, g in zip(shape, got)):
+            raise MemoryFileError(f"{str(path)!r}: array {name!r} has shape {got}, expected {shape}")
