@@ -1,0 +1,486 @@
+"""The paper's figures and tables from run folders: ``mapreplay plot RESULTS_DIR [--out DIR]``.
+
+Walks ``RESULTS_DIR`` for run folders (any depth: a sweep's results or single ``mapreplay train``
+runs), groups them by environment and setting (:func:`mapreplay.results.setting_of`) and writes:
+
+- ``fig2_activation.{png,pdf}``: evaluation return (mean ± std over seeds, shaded) and memory size
+  over time steps, one panel pair per environment; the baseline, the a_T settings and any other
+  setting that is not an h_T one (Figure 2);
+- ``fig3_habituation.{png,pdf}``: the same for the baseline and the h_T settings (Figure 3);
+- ``fig4_tradeoff.{png,pdf}``: mean return over all evaluations against final memory size, a_T
+  settings as dots, h_T settings as triangles, error bars = std over seeds (Figure 4);
+- ``runs.csv`` (one row per run), ``summary.csv`` (one row per environment and setting),
+  ``curves.csv`` (mean and std per environment, setting and time step), from which
+- ``report.md``: mean total runtime per setting and its ratio to the baseline (Tables 2–4) and a
+  table per environment: final memory (nodes and bytes, % of baseline), mean and final return,
+  runtime ratio.
+
+Standard deviations are over seeds, population form (``ddof=0``, as ``numpy.std``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pandas as pd
+
+from mapreplay.results import BASELINE, Run, find_run_dirs, load_run, signature
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+
+# The paper's order (Figures 2-4); other environments follow alphabetically.
+ENV_ORDER = ["InvertedPendulum-v5", "Reacher-v5", "HalfCheetah-v5", "Walker2d-v5"]
+GROUP_ORDER = {BASELINE: 0, "a_T": 1, "h_T": 2, "gwr": 3, "fifo": 4}
+FIG_FORMATS = ("png", "pdf")
+
+
+# ---------------------------------------------------------------------------------------------
+# aggregation
+
+
+def _env_key(env: str) -> tuple[int, str]:
+    base = env.split("-v")[0]
+    for i, known in enumerate(ENV_ORDER):
+        if env == known or base == known.split("-v")[0]:
+            return (i, env)
+    return (len(ENV_ORDER), env)
+
+
+def _setting_key(group: str, value: float, label: str) -> tuple[int, float, str]:
+    # thresholds from high (close to the baseline) to low, as in the paper's legends
+    v = -value if not math.isnan(value) else 0.0
+    return (GROUP_ORDER.get(group, 9), v, label)
+
+
+def _disambiguate(runs: list[Run]) -> dict[Path, str]:
+    """Labels per run. Runs of one environment that share a label but differ in a setting the
+    label does not show (say ``sampling``) get that difference appended, so they are not averaged
+    together."""
+    labels: dict[Path, str] = {}
+
+    def sig(r: Run) -> tuple[tuple[str, str], ...]:
+        # a FIFO matched per seed has one capacity per seed, and is still one setting
+        matched = isinstance(r.meta.get("match"), dict)
+        return signature({k: v for k, v in r.config.items() if not (matched and k == "capacity")})
+
+    buckets: dict[tuple[str, str], list[Run]] = defaultdict(list)
+    for r in runs:
+        buckets[(r.env, r.setting.label)].append(r)
+    for (_, label), bucket in buckets.items():
+        if len({sig(r) for r in bucket}) == 1:
+            for r in bucket:
+                labels[r.path] = label
+            continue
+        keys = sorted({k for r in bucket for k, _ in sig(r)})
+        varying = [k for k in keys if len({repr(r.config.get(k)) for r in bucket}) > 1]
+        for r in bucket:
+            extra = ", ".join(f"{k}={r.config.get(k)}" for k in varying)
+            labels[r.path] = f"{label} [{extra}]"
+    return labels
+
+
+def runs_table(runs: list[Run], root: Path) -> pd.DataFrame:
+    """One row per run: its setting, and the final and mean figures of its ``metrics.csv``."""
+    labels = _disambiguate(runs)
+    rows = []
+    for r in runs:
+        s = r.setting
+        m = pd.DataFrame(r.rows)
+        has = not m.empty
+        rows.append(
+            {
+                "env": r.env,
+                "setting": labels[r.path],
+                "group": s.group,
+                "value": s.value,
+                "seed": r.seed,
+                "complete": r.complete,
+                "evaluations": len(m),
+                "final_timestep": m["timestep"].iloc[-1] if has else math.nan,
+                "final_nodes": m["memory_size"].iloc[-1] if has else math.nan,
+                "final_bytes": m["memory_bytes"].iloc[-1] if has else math.nan,
+                "mean_return": m["eval_return_mean"].mean() if has else math.nan,
+                "final_return": m["eval_return_mean"].iloc[-1] if has else math.nan,
+                "runtime_s": m["wall_s"].iloc[-1] if has else math.nan,
+                "path": str(r.path.relative_to(root)) if r.path != root else ".",
+            }
+        )
+    cols = ["env", "setting", "group", "value", "seed", "complete", "evaluations",
+            "final_timestep", "final_nodes", "final_bytes", "mean_return", "final_return",
+            "runtime_s", "path"]  # fmt: skip
+    df = pd.DataFrame(rows, columns=cols)
+    return _sorted(df, extra=["seed"])
+
+
+def _sorted(df: pd.DataFrame, extra: Sequence[str] = ()) -> pd.DataFrame:
+    if df.empty:
+        return df
+    key = df.apply(
+        lambda r: (
+            (_env_key(r["env"]), _setting_key(r["group"], r["value"], r["setting"]))
+            + tuple(r[c] for c in extra)
+        ),
+        axis=1,
+    )
+    return df.iloc[sorted(range(len(df)), key=lambda i: key.iloc[i])].reset_index(drop=True)
+
+
+def _std(x: pd.Series) -> float:
+    return float(np.std(x.to_numpy(dtype=float))) if len(x) else math.nan
+
+
+def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
+    """One row per environment and setting: means and stds over seeds, and ratios to the baseline
+    of the same environment (NaN when that environment has no baseline)."""
+    out = []
+    for (env, setting), g in runs.groupby(["env", "setting"], sort=False):
+        row: dict[str, Any] = {
+            "env": env,
+            "setting": setting,
+            "group": g["group"].iloc[0],
+            "value": g["value"].iloc[0],
+            "seeds": len(g),
+            "complete": int(g["complete"].sum()),
+        }
+        for col in ("final_nodes", "final_bytes", "mean_return", "final_return", "runtime_s"):
+            row[f"{col}_mean"] = float(g[col].mean())
+            row[f"{col}_std"] = _std(g[col])
+        out.append(row)
+    df = pd.DataFrame(out)
+    if df.empty:
+        return df
+    base = df[df["group"] == BASELINE].set_index("env")
+    ref = df["env"].map(lambda e: base.loc[e] if e in base.index else None)
+
+    def ratio(col: str, scale: float = 1.0) -> pd.Series:
+        return pd.Series(
+            [
+                scale * v / b[col] if b is not None and b[col] else math.nan
+                for v, b in zip(df[col], ref, strict=True)
+            ]
+        )
+
+    df["memory_pct_of_baseline"] = ratio("final_nodes_mean", 100.0)
+    df["bytes_pct_of_baseline"] = ratio("final_bytes_mean", 100.0)
+    df["runtime_ratio"] = ratio("runtime_s_mean")
+    return _sorted(df)
+
+
+def curves_table(runs: list[Run], table: pd.DataFrame, root: Path) -> pd.DataFrame:
+    """Mean and std over seeds of return and memory size, per environment, setting and time step
+    (``n``: how many runs reached that time step)."""
+    label_of = {p: s for p, s in zip(table["path"], table["setting"], strict=True)}
+    frames = []
+    for r in runs:
+        if not r.rows:
+            continue
+        m = pd.DataFrame(r.rows)[["timestep", "eval_return_mean", "memory_size"]]
+        rel = str(r.path.relative_to(root)) if r.path != root else "."
+        m = m.assign(env=r.env, setting=label_of[rel], group=r.setting.group, value=r.setting.value)
+        frames.append(m)
+    cols = ["env", "setting", "group", "value", "timestep", "n", "return_mean", "return_std",
+            "memory_mean", "memory_std"]  # fmt: skip
+    if not frames:
+        return pd.DataFrame(columns=cols)
+    all_rows = pd.concat(frames, ignore_index=True)
+    g = all_rows.groupby(["env", "setting", "timestep"], sort=False)
+    df = g.agg(
+        group=("group", "first"),
+        value=("value", "first"),
+        n=("eval_return_mean", "size"),
+        return_mean=("eval_return_mean", "mean"),
+        return_std=("eval_return_mean", _std),
+        memory_mean=("memory_size", "mean"),
+        memory_std=("memory_size", _std),
+    ).reset_index()
+    return _sorted(df[cols], extra=["timestep"])
+
+
+# ---------------------------------------------------------------------------------------------
+# formatting
+
+
+def fmt_duration(seconds: float) -> str:
+    """As the paper's tables: ``54min``, ``4h 2min``; seconds for runs under a minute."""
+    if not math.isfinite(seconds):
+        return "–"
+    if seconds < 60:
+        return f"{seconds:.1f}s"
+    minutes = int(round(seconds / 60))
+    h, m = divmod(minutes, 60)
+    return f"{h}h {m}min" if h else f"{m}min"
+
+
+def fmt_bytes(n: float) -> str:
+    if not math.isfinite(n):
+        return "–"
+    for unit, size in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= size:
+            return f"{n / size:.2f} {unit}"
+    return f"{n:.0f} B"
+
+
+def fmt_pm(mean: float, std: float, digits: int = 1) -> str:
+    if not math.isfinite(mean):
+        return "–"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def fmt_num(x: float, digits: int = 1, suffix: str = "") -> str:
+    return f"{x:.{digits}f}{suffix}" if math.isfinite(x) else "–"
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def report_markdown(
+    summary: pd.DataFrame, runs: pd.DataFrame, root: Path, figures: list[str]
+) -> str:
+    n_inc = int((~runs["complete"].astype(bool)).sum()) if len(runs) else 0
+    parts = [
+        "# Results",
+        "",
+        f"From `{root}`: {len(runs)} runs, {summary['env'].nunique() if len(summary) else 0} "
+        f"environments, {len(summary)} settings"
+        + (
+            f"; **{n_inc} unfinished run{'s' if n_inc > 1 else ''}**, counted with what "
+            "they logged so far."
+            if n_inc
+            else "."
+        ),
+        "Mean and ± are over seeds (population std). Memory is nodes for GWR-R and stored rows for "
+        "a FIFO, at the last evaluation; mean return is over all evaluations of a run.",
+        "",
+    ]
+    parts += [f"![{f}]({f})" for f in figures if f.endswith(".png")]
+    parts.append("")
+    table_no = 2
+    for env, s in summary.groupby("env", sort=False):
+        parts += [f"## {env}", ""]
+        # Tables 2-4: the a_T block (with the baseline), then the h_T block, then the rest
+        rows = []
+        blocks = [("a_T", {BASELINE, "a_T"}), ("h_T", {"h_T"}), ("other", {"gwr", "fifo"})]
+        for block, groups in blocks:
+            first = True
+            for _, r in s[s["group"].isin(groups)].iterrows():
+                rows.append(
+                    [
+                        block if first else "",
+                        str(r["setting"]),
+                        fmt_duration(r["runtime_s_mean"]),
+                        fmt_num(r["runtime_ratio"], 2, "×"),
+                    ]
+                )
+                first = False
+        parts += [
+            f"Table {table_no}: mean total runtime, {env}.",
+            "",
+            _md_table(["", "Run", "Mean total runtime", "× baseline"], rows),
+            "",
+        ]
+        table_no += 1
+        rows = [
+            [
+                str(r["setting"]),
+                f"{r['seeds']}"
+                + ("" if r["complete"] == r["seeds"] else f" ({r['complete']} done)"),
+                fmt_num(r["final_nodes_mean"], 0),
+                fmt_bytes(r["final_bytes_mean"]),
+                fmt_num(r["memory_pct_of_baseline"], 1, " %"),
+                fmt_num(r["bytes_pct_of_baseline"], 1, " %"),
+                fmt_pm(r["mean_return_mean"], r["mean_return_std"]),
+                fmt_pm(r["final_return_mean"], r["final_return_std"]),
+                fmt_num(r["runtime_ratio"], 2, "×"),
+            ]
+            for _, r in s.iterrows()
+        ]
+        header = [
+            "Setting", "Seeds", "Final memory", "Bytes", "Memory % of baseline",
+            "Bytes % of baseline", "Mean return", "Final return", "Runtime × baseline",
+        ]  # fmt: skip
+        parts += [f"Final memory and return, {env}.", "", _md_table(header, rows), ""]
+    parts += [
+        "Files: `runs.csv` (one row per run), `summary.csv` (per environment and setting), "
+        "`curves.csv` (per time step).",
+        "",
+    ]
+    return "\n".join(parts)
+
+
+# ---------------------------------------------------------------------------------------------
+# figures
+
+
+def _colors(labels: list[str]) -> dict[str, Any]:
+    import matplotlib
+
+    cmap = matplotlib.colormaps["viridis"]
+    others = [lab for lab in labels if lab != BASELINE]
+    out: dict[str, Any] = {BASELINE: "black"}
+    for i, lab in enumerate(others):
+        out[lab] = cmap(0.85 * i / max(1, len(others) - 1))
+    return out
+
+
+def _curve_figure(curves: pd.DataFrame, groups: set[str], title: str) -> Any:
+    import matplotlib.pyplot as plt
+
+    sel = curves[curves["group"].isin(groups)]
+    # an environment with no trial of this figure's kind is left out (its baseline alone says
+    # nothing here), unless the figure would be empty without it
+    trials = sel[sel["group"] != BASELINE]
+    envs = sorted((trials if len(trials) else sel)["env"].unique(), key=_env_key)
+    fig, axes = plt.subplots(len(envs), 2, figsize=(11, 3.2 * len(envs)), squeeze=False)
+    letters = iter("ABCDEFGHIJKLMNOPQRSTUVWXYZ")
+    for row, env in zip(axes, envs, strict=True):
+        e = sel[sel["env"] == env]
+        labels = list(dict.fromkeys(e["setting"]))
+        colors = _colors(labels)
+        ax_r: Axes = row[0]
+        ax_m: Axes = row[1]
+        for lab in labels:
+            c = e[e["setting"] == lab].sort_values("timestep")
+            t = c["timestep"].to_numpy(dtype=float)
+            for ax, col in ((ax_r, "return"), (ax_m, "memory")):
+                mu = c[f"{col}_mean"].to_numpy(dtype=float)
+                sd = c[f"{col}_std"].to_numpy(dtype=float)
+                style = "--" if lab == BASELINE else "-"
+                ax.plot(t, mu, style, color=colors[lab], label=lab, lw=1.4)
+                ax.fill_between(t, mu - sd, mu + sd, color=colors[lab], alpha=0.18, lw=0)
+        ax_r.set_title(f"({next(letters)}) Episode return, {env}", fontsize=10, loc="left")
+        ax_m.set_title(f"({next(letters)}) Memory size, {env}", fontsize=10, loc="left")
+        ax_r.set_ylabel("evaluation return")
+        ax_m.set_ylabel("nodes / stored rows")
+        for ax in row:
+            ax.set_xlabel("time step")
+            ax.grid(alpha=0.3)
+        ax_m.legend(fontsize=8, loc="upper left")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def _tradeoff_figure(summary: pd.DataFrame) -> Any:
+    import matplotlib.pyplot as plt
+
+    envs = sorted(summary["env"].unique(), key=_env_key)
+    fig, axes = plt.subplots(1, len(envs), figsize=(4.6 * len(envs), 3.8), squeeze=False)
+    markers = {"a_T": ("o", "a_T trials"), "h_T": ("^", "h_T trials"), "gwr": ("s", "GWR-R other"),
+               "fifo": ("x", "FIFO (smaller)"), BASELINE: ("*", "baseline")}  # fmt: skip
+    for ax, env, letter in zip(axes[0], envs, "ABCDEFGHIJKLMNOP", strict=False):
+        s = summary[summary["env"] == env]
+        for group, (marker, name) in markers.items():
+            g = s[s["group"] == group].sort_values("final_nodes_mean")
+            if g.empty:
+                continue
+            ls = "-" if group in ("a_T", "h_T") else "none"
+            ax.errorbar(
+                g["final_nodes_mean"], g["mean_return_mean"], yerr=g["mean_return_std"],
+                marker=marker, linestyle=ls, capsize=3, label=name, ms=9 if marker == "*" else 6,
+                color="black" if group == BASELINE else None,
+            )  # fmt: skip
+            for _, r in g.iterrows():
+                if group != BASELINE:
+                    ax.annotate(
+                        str(r["setting"]).replace(" = ", "="), (r["final_nodes_mean"],
+                        r["mean_return_mean"]), fontsize=7, xytext=(3, 3),
+                        textcoords="offset points",
+                    )  # fmt: skip
+        ax.set_title(f"({letter}) {env}", fontsize=10, loc="left")
+        ax.set_xlabel("final memory size (nodes / rows)")
+        ax.set_ylabel("mean return over all evaluations")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _save(fig: Any, out: Path, stem: str) -> list[str]:
+    import matplotlib.pyplot as plt
+
+    names = []
+    for ext in FIG_FORMATS:
+        name = f"{stem}.{ext}"
+        fig.savefig(out / name, dpi=150 if ext == "png" else None)
+        names.append(name)
+    plt.close(fig)
+    return names
+
+
+# ---------------------------------------------------------------------------------------------
+# entry point
+
+
+def make_report(results_dir: str | Path, out: str | Path | None = None) -> list[Path]:
+    """Read every run folder under ``results_dir``; write the figures, CSVs and ``report.md`` to
+    ``out`` (default ``results_dir/plots``). Returns the files written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    root = Path(results_dir).resolve()
+    out_dir = Path(out).resolve() if out is not None else root / "plots"
+    dirs = [d for d in find_run_dirs(root) if out_dir not in (d, *d.parents)]
+    if not dirs:
+        raise FileNotFoundError(f"no run folders (config.json + metrics.csv) under {root}")
+    runs = [load_run(d) for d in dirs]
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    table = runs_table(runs, root)
+    summary = summary_table(table)
+    curves = curves_table(runs, table, root)
+    table.to_csv(out_dir / "runs.csv", index=False)
+    summary.to_csv(out_dir / "summary.csv", index=False)
+    curves.to_csv(out_dir / "curves.csv", index=False)
+    written = ["runs.csv", "summary.csv", "curves.csv"]
+
+    figures: list[str] = []
+    groups = set(curves["group"])
+    if groups & {"a_T", "gwr", "fifo"} or groups == {BASELINE}:
+        fig = _curve_figure(curves, {BASELINE, "a_T", "gwr", "fifo"},
+                            "Activation threshold trials (h_T = 1) and baseline")  # fmt: skip
+        figures += _save(fig, out_dir, "fig2_activation")
+    if "h_T" in groups:
+        fig = _curve_figure(curves, {BASELINE, "h_T"}, "Habituation threshold trials (a_T = 1)")
+        figures += _save(fig, out_dir, "fig3_habituation")
+    figures += _save(_tradeoff_figure(summary), out_dir, "fig4_tradeoff")
+    written += figures
+
+    (out_dir / "report.md").write_text(report_markdown(summary, table, root, figures))
+    written.append("report.md")
+    return [out_dir / w for w in written]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="mapreplay plot",
+        description="Figures 2-4, Tables 2-4 and a per-environment table from run folders.",
+    )
+    p.add_argument("results_dir", type=Path, help="a sweep's results folder, or any folder of runs")
+    p.add_argument(
+        "--out", type=Path, default=None, help="where to write (default RESULTS_DIR/plots)"
+    )
+    args = p.parse_args(list(argv) if argv is not None else None)
+    try:
+        files = make_report(args.results_dir, args.out)
+    except FileNotFoundError as exc:
+        print(f"mapreplay plot: {exc}", file=sys.stderr)
+        return 1
+    print(f"wrote {len(files)} files to {files[0].parent}")
+    for f in files:
+        print(f"  {f.name}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

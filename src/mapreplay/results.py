@@ -1,0 +1,197 @@
+"""Reading run folders: what ``sweep`` needs to skip finished trials, and ``plot`` to group them.
+
+A run folder (written by :func:`mapreplay.train.train`) holds ``config.json`` (every
+:class:`~mapreplay.config.TrainConfig` setting) and ``metrics.csv`` (one row per evaluation:
+``timestep, eval_return_mean, eval_return_std, memory_size, memory_bytes, wall_s, steps_per_s``).
+A run started by ``mapreplay sweep`` also holds ``sweep.json``: the sweep and setting it belongs to.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.csv"
+SWEEP_META_FILE = "sweep.json"
+# Files a finished run may carry to say so. None is required: without one a run is finished when
+# its metrics reach ``max_timesteps`` (see :func:`is_complete`).
+DONE_MARKERS = ("DONE", "done", "done.json", "COMPLETE", "finished.json")
+
+# A FIFO whose capacity is at least the run's length never drops a row: the paper's baseline
+# (capacity 1,000,000 against 100,000 steps, Section 5.1).
+BASELINE = "baseline"
+
+
+def read_json(path: Path) -> dict[str, Any]:
+    with open(path) as f:
+        data = json.load(f)
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object")
+    return data
+
+
+def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` to ``path`` so that a reader never sees half a file."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=2, sort_keys=True)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def last_timestep(run_dir: Path) -> int | None:
+    """The timestep of the last row of ``metrics.csv``, or None when there is no row yet."""
+    path = run_dir / METRICS_FILE
+    if not path.is_file():
+        return None
+    last = None
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            if row.get("timestep"):
+                last = row["timestep"]
+    return None if last is None else int(float(last))
+
+
+def is_complete(run_dir: str | os.PathLike[str], max_timesteps: int | None = None) -> bool:
+    """Whether the run in ``run_dir`` has finished: it carries a done marker, or its metrics have
+    reached ``max_timesteps`` (read from ``config.json`` when not given)."""
+    run_dir = Path(run_dir)
+    if not (run_dir / CONFIG_FILE).is_file():
+        return False
+    if any((run_dir / m).exists() for m in DONE_MARKERS):
+        return True
+    if max_timesteps is None:
+        max_timesteps = int(read_json(run_dir / CONFIG_FILE)["max_timesteps"])
+    last = last_timestep(run_dir)
+    return last is not None and last >= max_timesteps
+
+
+def find_run_dirs(root: str | os.PathLike[str]) -> list[Path]:
+    """Every folder under ``root`` (any depth, ``root`` included) holding a ``config.json`` and a
+    ``metrics.csv``, sorted. Folders whose name starts with ``_`` or ``.`` (Ray Tune's own
+    ``_tune``, hidden files) are not searched."""
+    root = Path(root)
+    found = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith(("_", ".")))
+        if CONFIG_FILE in filenames and METRICS_FILE in filenames:
+            found.append(Path(dirpath))
+    return sorted(found)
+
+
+def _num(value: Any) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _fmt(x: float) -> str:
+    """A threshold as people write it: 0.98, 1, 0.3."""
+    return f"{x:g}"
+
+
+@dataclass(frozen=True)
+class Setting:
+    """Where a run belongs on the figures: its ``group`` (``baseline``, ``a_T``, ``h_T``, ``fifo``
+    for a smaller FIFO, ``gwr`` for GWR-R with both thresholds below 1), a display ``label``, and
+    the threshold ``value`` it sweeps (NaN when none)."""
+
+    group: str
+    label: str
+    value: float = math.nan
+
+
+def setting_of(config: dict[str, Any], meta: dict[str, Any] | None = None) -> Setting:
+    """The setting a run belongs to, read from its ``config.json`` (and ``sweep.json``, if any).
+
+    The label comes from the settings that define the paper's trials, so a single ``mapreplay
+    train`` run lands beside the sweep runs with the same thresholds.
+    """
+    meta = meta or {}
+    memory = str(config.get("memory", "gwr"))
+    if memory == "fifo":
+        capacity = int(config.get("capacity", 1_000_000))
+        if capacity >= int(config.get("max_timesteps", 0)):
+            return Setting(BASELINE, BASELINE)
+        match = meta.get("match")
+        if isinstance(match, dict) and match.get("label"):
+            return Setting("fifo", f"FIFO ≡ {match['label']}", math.nan)
+        return Setting("fifo", f"FIFO {capacity}", float(capacity))
+    a_t = _num(config.get("activation_threshold"))
+    h_t = _num(config.get("habituation_threshold"))
+    # Section 5.2: each trial lowers one threshold and holds the other at 1.
+    if h_t >= 1 and a_t < 1:
+        return Setting("a_T", f"a_T = {_fmt(a_t)}", a_t)
+    if a_t >= 1 and h_t < 1:
+        return Setting("h_T", f"h_T = {_fmt(h_t)}", h_t)
+    return Setting("gwr", f"a_T = {_fmt(a_t)}, h_T = {_fmt(h_t)}", a_t)
+
+
+# Settings that say how a run is executed or named, not what it computes: runs that differ only in
+# these are seeds of the same setting.
+NOT_A_SETTING = {
+    "seed", "runs_dir", "run_name", "progress", "torch_threads", "checkpoint_every", "versions",
+    "version", "mapreplay_version", "torch_version", "numpy_version", "gymnasium_version",
+    "mujoco_version", "python_version", "git_commit", "started", "host", "hostname",
+}  # fmt: skip
+
+
+def signature(config: dict[str, Any]) -> tuple[tuple[str, str], ...]:
+    """What makes two runs the same setting: every config entry but the seed and run plumbing."""
+    return tuple(
+        sorted(
+            (k, json.dumps(v, sort_keys=True)) for k, v in config.items() if k not in NOT_A_SETTING
+        )
+    )
+
+
+@dataclass
+class Run:
+    """One run folder, read."""
+
+    path: Path
+    config: dict[str, Any]
+    rows: list[dict[str, float]]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def env(self) -> str:
+        return str(self.config.get("env", "?"))
+
+    @property
+    def seed(self) -> int:
+        return int(self.config.get("seed", 0))
+
+    @property
+    def setting(self) -> Setting:
+        return setting_of(self.config, self.meta)
+
+    @property
+    def complete(self) -> bool:
+        return is_complete(self.path, int(self.config.get("max_timesteps", 0)))
+
+
+def load_run(run_dir: str | os.PathLike[str]) -> Run:
+    run_dir = Path(run_dir)
+    config = read_json(run_dir / CONFIG_FILE)
+    rows = []
+    with open(run_dir / METRICS_FILE, newline="") as f:
+        for row in csv.DictReader(f):
+            if row.get("timestep"):
+                rows.append({k: _num(v) for k, v in row.items() if k is not None})
+    meta_path = run_dir / SWEEP_META_FILE
+    meta = read_json(meta_path) if meta_path.is_file() else {}
+    return Run(run_dir, config, rows, meta)
+
+
+def iter_runs(root: str | os.PathLike[str]) -> Iterator[Run]:
+    for d in find_run_dirs(root):
+        yield load_run(d)

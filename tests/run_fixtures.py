@@ -1,0 +1,77 @@
+"""Hand-made run folders (``config.json`` + ``metrics.csv``, as :func:`mapreplay.train.train`
+writes them) for the tests of ``plot`` and ``sweep``."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+# The TrainConfig defaults (Table 1) that matter for grouping runs.
+CONFIG_DEFAULTS: dict[str, Any] = {
+    "env": "InvertedPendulum-v5",
+    "memory": "gwr",
+    "seed": 0,
+    "max_timesteps": 100,
+    "start_timesteps": 10,
+    "eval_freq": 50,
+    "eval_episodes": 6,
+    "batch_size": 64,
+    "activation_threshold": 0.95,
+    "habituation_threshold": 0.8,
+    "capacity": 1_000_000,
+    "sampling": "node",
+    "agent": "ddpg",
+    "runs_dir": "runs",
+    "run_name": None,
+    "checkpoint_every": 0,
+    "torch_threads": 1,
+    "progress": False,
+    "versions": {"mapreplay": "0.1.0"},
+}
+
+METRIC_COLUMNS = ["timestep", "eval_return_mean", "eval_return_std", "memory_size",
+                  "memory_bytes", "wall_s", "steps_per_s"]  # fmt: skip
+
+
+def make_run(
+    run_dir: Path,
+    *,
+    returns: Sequence[float],
+    sizes: Sequence[float],
+    wall_s: Sequence[float],
+    bytes_per_item: int = 40,
+    timesteps: Sequence[int] | None = None,
+    meta: dict[str, Any] | None = None,
+    **config: Any,
+) -> Path:
+    """A run folder at ``run_dir`` whose ``metrics.csv`` has one row per entry of ``returns``
+    (``sizes``: the memory size column)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg = {**CONFIG_DEFAULTS, **config}
+    (run_dir / "config.json").write_text(json.dumps(cfg, indent=2))
+    if timesteps is None:
+        step = cfg["max_timesteps"] // max(1, len(returns) - 1)
+        timesteps = [i * step for i in range(len(returns))]
+    with open(run_dir / "metrics.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(METRIC_COLUMNS)
+        for t, r, m, s in zip(timesteps, returns, sizes, wall_s, strict=True):
+            w.writerow([t, r, 1.0, m, m * bytes_per_item, s, t / s if s else 0.0])
+    if meta is not None:
+        (run_dir / "sweep.json").write_text(json.dumps(meta))
+    return run_dir
+
+
+def at_run(run_dir: Path, a_t: float, **kw: Any) -> Path:
+    return make_run(run_dir, activation_threshold=a_t, habituation_threshold=1.0, **kw)
+
+
+def ht_run(run_dir: Path, h_t: float, **kw: Any) -> Path:
+    return make_run(run_dir, activation_threshold=1.0, habituation_threshold=h_t, **kw)
+
+
+def fifo_run(run_dir: Path, capacity: int = 1_000_000, **kw: Any) -> Path:
+    return make_run(run_dir, memory="fifo", capacity=capacity, **kw)

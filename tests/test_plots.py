@@ -1,0 +1,202 @@
+"""``mapreplay plot`` on hand-made run folders: every file, and exact numbers."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+import pandas as pd
+import pytest
+
+from mapreplay import plots
+from mapreplay.results import is_complete, setting_of
+from run_fixtures import at_run, fifo_run, ht_run, make_run
+
+matplotlib.use("Agg")
+
+IP, RE = "InvertedPendulum-v5", "Reacher-v5"
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A sweep folder plus single runs elsewhere, two environments, 100 steps, evaluations at
+    0/50/100. The numbers are chosen so that every aggregate is easy to compute by hand."""
+    root = tmp_path_factory.mktemp("results")
+    sw = root / "sweep"
+    # InvertedPendulum: baseline, a_T = 0.9 (one seed from the sweep, one single run), h_T = 0.5,
+    # a FIFO matched to a_T = 0.9
+    for seed, ret, wall in ((0, [10, 20, 30], [0, 1, 2]), (1, [20, 40, 50], [0, 1, 4])):
+        fifo_run(sw / "baseline" / f"{IP}__fifo__{seed}", seed=seed, returns=ret,
+                 sizes=[0, 50, 100], wall_s=wall, meta={"setting": "baseline"})  # fmt: skip
+    at_run(sw / "aT0.9" / f"{IP}__gwr__0", 0.9, seed=0, returns=[5, 10, 15], sizes=[2, 20, 40],
+           wall_s=[0, 5, 10], bytes_per_item=100, meta={"setting": "aT0.9"})  # fmt: skip
+    at_run(root / "runs" / f"{IP}__gwr__1__20250101", 0.9, seed=1, returns=[15, 20, 25],
+           sizes=[2, 30, 60], wall_s=[0, 10, 20], bytes_per_item=100)  # fmt: skip
+    ht_run(root / "runs" / f"{IP}__gwr__0__20250102", 0.5, seed=0, returns=[1, 2, 3],
+           sizes=[2, 10, 25], wall_s=[0, 2, 6], bytes_per_item=100)  # fmt: skip
+    fifo_run(
+        sw / "fifo_match" / f"{IP}__fifo__0",
+        capacity=50,
+        returns=[10, 10, 10],
+        sizes=[0, 50, 50],
+        wall_s=[0, 1, 3],
+        meta={"setting": "fifo_match", "match": {"setting": "aT0.9", "label": "a_T = 0.9"}},
+    )
+    # Reacher: baseline, a_T = 0.55 with one finished and one unfinished seed
+    fifo_run(sw / "baseline" / f"{RE}__fifo__0", env=RE, returns=[-10, -5, -4],
+             sizes=[0, 50, 100], wall_s=[0, 1, 2])  # fmt: skip
+    at_run(sw / "aT0.55" / f"{RE}__gwr__0", 0.55, env=RE, returns=[-10, -6, -5],
+           sizes=[2, 10, 20], wall_s=[0, 4, 8], bytes_per_item=100)  # fmt: skip
+    at_run(sw / "aT0.55" / f"{RE}__gwr__1", 0.55, env=RE, seed=1, returns=[-20, -10],
+           sizes=[2, 8], wall_s=[0, 4], timesteps=[0, 50], bytes_per_item=100)  # fmt: skip
+    return root
+
+
+@pytest.fixture(scope="module")
+def out(results: Path) -> Path:
+    assert plots.main([str(results), "--out", str(results / "report")]) == 0
+    return results / "report"
+
+
+def test_every_file_is_written(out: Path) -> None:
+    for stem in ("fig2_activation", "fig3_habituation", "fig4_tradeoff"):
+        for ext in ("png", "pdf"):
+            f = out / f"{stem}.{ext}"
+            assert f.is_file() and f.stat().st_size > 1000, f
+    for name in ("runs.csv", "summary.csv", "curves.csv", "report.md"):
+        assert (out / name).is_file()
+
+
+def test_runs_table(out: Path) -> None:
+    runs = pd.read_csv(out / "runs.csv")
+    assert len(runs) == 9
+    assert list(runs["setting"][runs["env"] == IP]) == [
+        "baseline", "baseline", "a_T = 0.9", "a_T = 0.9", "h_T = 0.5", "FIFO ≡ a_T = 0.9"
+    ]  # fmt: skip
+    unfinished = runs[~runs["complete"]]
+    assert list(unfinished["path"]) == [f"sweep/aT0.55/{RE}__gwr__1"]
+
+
+def _row(summary: pd.DataFrame, env: str, setting: str) -> pd.Series:
+    rows = summary[(summary["env"] == env) & (summary["setting"] == setting)]
+    assert len(rows) == 1, (env, setting)
+    return rows.iloc[0]
+
+
+def test_summary_numbers(out: Path) -> None:
+    s = pd.read_csv(out / "summary.csv")
+    assert list(s["setting"]) == [
+        "baseline", "a_T = 0.9", "h_T = 0.5", "FIFO ≡ a_T = 0.9", "baseline", "a_T = 0.55"
+    ]  # fmt: skip
+    b = _row(s, IP, "baseline")
+    assert (b["seeds"], b["complete"]) == (2, 2)
+    assert b["final_nodes_mean"] == 100 and b["final_nodes_std"] == 0
+    assert b["final_bytes_mean"] == 4000
+    assert b["mean_return_mean"] == pytest.approx((20 + 110 / 3) / 2)
+    assert b["mean_return_std"] == pytest.approx((110 / 3 - 20) / 2)  # population std
+    assert (b["final_return_mean"], b["final_return_std"]) == (40, 10)
+    assert (b["runtime_s_mean"], b["runtime_s_std"]) == (3, 1)
+    assert b["memory_pct_of_baseline"] == 100 and b["runtime_ratio"] == 1
+
+    a = _row(s, IP, "a_T = 0.9")  # one sweep seed + one single run, grouped together
+    assert (a["seeds"], a["final_nodes_mean"], a["final_nodes_std"]) == (2, 50, 10)
+    assert a["memory_pct_of_baseline"] == 50
+    assert a["bytes_pct_of_baseline"] == 125  # 5000 B against 4000 B
+    assert (a["mean_return_mean"], a["mean_return_std"]) == (15, 5)
+    assert (a["final_return_mean"], a["final_return_std"]) == (20, 5)
+    assert (a["runtime_s_mean"], a["runtime_ratio"]) == (15, 5)
+
+    h = _row(s, IP, "h_T = 0.5")
+    assert (h["group"], h["value"], h["memory_pct_of_baseline"], h["runtime_ratio"]) == (
+        "h_T",
+        0.5,
+        25,
+        2,
+    )
+    f = _row(s, IP, "FIFO ≡ a_T = 0.9")
+    assert (f["group"], f["memory_pct_of_baseline"], f["runtime_ratio"]) == ("fifo", 50, 1)
+
+    r = _row(s, RE, "a_T = 0.55")  # the unfinished seed counts with what it logged
+    assert (r["seeds"], r["complete"]) == (2, 1)
+    assert (r["final_nodes_mean"], r["final_nodes_std"]) == (14, 6)
+    assert r["memory_pct_of_baseline"] == 14
+    assert (r["mean_return_mean"], r["mean_return_std"]) == (-11, 4)
+    assert (r["runtime_s_mean"], r["runtime_ratio"]) == (6, 3)
+
+
+def test_curves(out: Path) -> None:
+    c = pd.read_csv(out / "curves.csv")
+    b = c[(c["env"] == IP) & (c["setting"] == "baseline")]
+    assert list(b["timestep"]) == [0, 50, 100]
+    assert list(b["return_mean"]) == [15, 30, 40]
+    assert list(b["return_std"]) == [5, 10, 10]
+    assert list(b["memory_mean"]) == [0, 50, 100]
+    r = c[(c["env"] == RE) & (c["setting"] == "a_T = 0.55")]
+    assert list(r["n"]) == [2, 2, 1]
+    assert list(r["memory_mean"]) == [2, 9, 20]
+    assert set(c["setting"][c["env"] == IP]) == {
+        "baseline", "a_T = 0.9", "h_T = 0.5", "FIFO ≡ a_T = 0.9"
+    }  # fmt: skip
+
+
+def test_report_tables(out: Path) -> None:
+    md = (out / "report.md").read_text()
+    assert "Table 2: mean total runtime, InvertedPendulum-v5." in md
+    assert "Table 3: mean total runtime, Reacher-v5." in md
+    assert "| a_T | baseline | 3.0s | 1.00× |" in md
+    assert "|  | a_T = 0.9 | 15.0s | 5.00× |" in md
+    assert "| h_T | h_T = 0.5 | 6.0s | 2.00× |" in md
+    assert (
+        "| a_T = 0.9 | 2 | 50 | 4.88 KiB | 50.0 % | 125.0 % | 15.0 ± 5.0 | 20.0 ± 5.0 | 5.00× |"
+        in md
+    )
+    assert "| a_T = 0.55 | 2 (1 done) | 14 |" in md
+    assert "**1 unfinished run**, counted" in md
+    assert "![fig2_activation.png](fig2_activation.png)" in md
+
+
+def test_figure_series(out: Path) -> None:
+    c = pd.read_csv(out / "curves.csv")
+    fig = plots._curve_figure(c, {"baseline", "a_T", "gwr", "fifo"}, "t")
+    (ret_ip, mem_ip), (_, mem_re) = fig.axes[0:2], fig.axes[2:4]
+    assert [ln.get_label() for ln in ret_ip.lines] == ["baseline", "a_T = 0.9", "FIFO ≡ a_T = 0.9"]
+    assert list(mem_ip.lines[1].get_ydata()) == [2, 25, 50]
+    assert [ln.get_label() for ln in mem_re.lines] == ["baseline", "a_T = 0.55"]
+    fig3 = plots._curve_figure(c, {"baseline", "h_T"}, "t")
+    assert len(fig3.axes) == 2  # Reacher has no h_T trial, yet its baseline alone is not shown
+    assert [ln.get_label() for ln in fig3.axes[0].lines] == ["baseline", "h_T = 0.5"]
+
+
+def test_settings_that_differ_elsewhere_are_not_merged(tmp_path: Path) -> None:
+    kw = {"returns": [1, 2], "sizes": [2, 4], "wall_s": [0, 1]}
+    at_run(tmp_path / "a", 0.9, **kw)
+    at_run(tmp_path / "b", 0.9, sampling="edge", **kw)
+    plots.make_report(tmp_path, tmp_path / "out")
+    s = pd.read_csv(tmp_path / "out" / "summary.csv")
+    assert sorted(s["setting"]) == ["a_T = 0.9 [sampling=edge]", "a_T = 0.9 [sampling=node]"]
+    assert math.isnan(s["memory_pct_of_baseline"][0])  # no baseline: no ratio
+
+
+def test_setting_labels() -> None:
+    assert (
+        setting_of({"memory": "fifo", "capacity": 10**6, "max_timesteps": 10**5}).label
+        == "baseline"
+    )
+    assert (
+        setting_of({"memory": "fifo", "capacity": 500, "max_timesteps": 10**5}).label == "FIFO 500"
+    )
+    s = setting_of({"memory": "gwr", "activation_threshold": 0.95, "habituation_threshold": 0.8})
+    assert (s.group, s.label) == ("gwr", "a_T = 0.95, h_T = 0.8")
+
+
+def test_completion(tmp_path: Path) -> None:
+    run = make_run(tmp_path / "r", returns=[1, 2], sizes=[1, 2], wall_s=[0, 1], timesteps=[0, 50])
+    assert not is_complete(run)
+    (run / "DONE").touch()
+    assert is_complete(run)
+
+
+def test_empty_dir_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert plots.main([str(tmp_path)]) == 1
+    assert "no run folders" in capsys.readouterr().err
