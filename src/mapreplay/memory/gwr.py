@@ -1,4 +1,647 @@
-"""Placeholder until the map lands (being written now)."""
-class GWRReplay:  # noqa
-    def __init__(self, *a, **k):
-        raise NotImplementedError("GWRReplay is being written")
+"""GWR-R: the map-based replay memory of Hafez et al. (2023), Sections 3-4, Algorithm 2.
+
+A Gamma-GWR network grows over the states it is shown: similar states merge into nodes, and
+the actions and rewards between consecutive states live on directed temporal edges. Replay
+draws a node and one of its successors. Equation numbers refer to the paper; where the paper
+is vague, ``docs/algorithm.md`` (from ``gwr-r-notes.md``) says what is done and why.
+
+Storage is preallocated float32 arrays that double when full; both edge kinds are sparse
+(:mod:`mapreplay.memory.edges`). The best-matching-unit search is exact but reads the context
+vectors only of the few nodes whose position term alone does not already rule them out.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from mapreplay.memory.base import (
+    Batch,
+    MemoryFileError,
+    check_batch_size,
+    check_dim,
+    check_done,
+    check_scalar,
+    check_vector,
+    load_npz,
+    require_arrays,
+    rng_from_json,
+    rng_state_json,
+    save_npz_atomic,
+)
+from mapreplay.memory.edges import SlabGraph
+from mapreplay.memory.neighbours import NeighbourEdges
+
+Sampling = Literal["uniform-node", "edge-count"]
+SAMPLING_MODES = ("uniform-node", "edge-count")
+
+_U32 = 2.0**-24  # float32 unit roundoff, for the error margin of the position pre-filter
+
+
+@dataclass
+class _Chain:
+    """One temporal stream (an environment): its previous BMU, the last ``next_state`` it
+    was given and its global context ``C_1..C_K``."""
+
+    prev: int  # BMU of the previous input, -1 when the next input starts an episode
+    last: np.ndarray | None  # previous call's next_state, for episode-boundary detection
+    context: np.ndarray = field(repr=False)  # (K, d)
+
+
+class GWRReplay:
+    """Map-based replay memory (GWR-R).
+
+    Every parameter of the paper's Table 1 is a keyword with its default. ``len()`` is the
+    number of nodes (the paper's memory size), ``nbytes`` what the memory really holds.
+    """
+
+    KIND = "mapreplay.GWRReplay"
+    _brute_below = 256  # maps this small are searched by brute force (faster there)
+
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        *,
+        activation_threshold: float = 0.95,
+        habituation_threshold: float = 0.8,
+        tau_b: float = 0.3,
+        tau_n: float = 0.1,
+        kappa: float = 1.05,
+        phi: float = 0.7,
+        context_depth: int = 4,
+        beta: float = 0.7,
+        max_edge_age: int = 10,
+        eps_b: float = 0.1,
+        eps_n: float = 0.001,
+        remove_isolated_nodes: bool = False,
+        sampling: Sampling = "uniform-node",
+        strict_habituation: bool = False,
+        seed: int | None = 0,
+    ):
+        self.state_dim = check_dim("state_dim", state_dim)
+        self.action_dim = check_dim("action_dim", action_dim)
+        self.params = _check_params(
+            activation_threshold=activation_threshold,
+            habituation_threshold=habituation_threshold,
+            tau_b=tau_b,
+            tau_n=tau_n,
+            kappa=kappa,
+            phi=phi,
+            context_depth=context_depth,
+            beta=beta,
+            max_edge_age=max_edge_age,
+            eps_b=eps_b,
+            eps_n=eps_n,
+            remove_isolated_nodes=remove_isolated_nodes,
+            sampling=sampling,
+            strict_habituation=strict_habituation,
+        )
+        p = self.params
+        self.a_T, self.h_T = p["activation_threshold"], p["habituation_threshold"]
+        self.K: int = p["context_depth"]
+        # Gamma-GWR context weights: alpha_k = e^{-k} / sum_{i=0..K} e^{-i}
+        e = np.exp(-np.arange(self.K + 1, dtype=np.float64))
+        self.alpha = (e / e.sum()).astype(np.float32)
+
+        self.rng = np.random.default_rng(seed)
+        self.n = 0
+        self._alloc_nodes(64)
+        self.temporal = SlabGraph(
+            {"count": (np.int32, ()), "action": (np.float32, (self.action_dim,)), "reward": (np.float32, ())},
+            node_capacity=64,
+        )
+        self.neighbours = NeighbourEdges(node_capacity=64)
+        self._src_list = np.zeros(64, np.int32)  # nodes with an outgoing temporal edge
+        self._n_src = 0
+        self._trans_src = np.zeros(64 if p["sampling"] == "edge-count" else 0, np.int32)
+        self._n_trans = 0  # linked transitions (= sum of T^C)
+        self._chains: dict[int, _Chain] = {}
+        self._max_sqn = 0.0
+        # Algorithm 2 line 1: start with two random nodes (uniform [0, 1)^d, as the authors' code)
+        for _ in range(2):
+            self._new_node(self.rng.random(self.state_dim).astype(np.float32),
+                           np.zeros((self.K, self.state_dim), np.float32), 0.0)
+
+    # =========================================================================================
+    # public API
+
+    def add(self, state: Any, action: Any, next_state: Any, reward: float, done: float,
+            chain: int = 0) -> None:
+        """Learn one transition (same call as sfujim/TD3's ``ReplayBuffer.add``).
+
+        ``done`` is *terminated*. When ``state`` is not this chain's previous ``next_state``,
+        an episode has begun: ``state`` is input first with no temporal edge (Algorithm 1,
+        line 17), so a truncated episode breaks the chain without a fake transition.
+        ``chain`` names the temporal stream (one per parallel environment).
+        """
+        s = check_vector("state", state, self.state_dim)
+        a = check_vector("action", action, self.action_dim)
+        s2 = check_vector("next_state", next_state, self.state_dim)
+        r = check_scalar("reward", reward)
+        d = check_done(done)
+        ch = self._chain(chain)
+        if ch.last is None or not np.array_equal(ch.last, s):
+            self._input(s, ch, None)  # Algorithm 1 line 17: an episode's first state, unlinked
+        self._input(s2, ch, (a, r, d))
+        ch.last = None if d else s2
+
+    def end_chain(self, chain: int = 0) -> None:
+        """End ``chain``'s episode (e.g. a time-limit truncation): its next input is unlinked."""
+        ch = self._chain(chain)
+        ch.last = None
+        ch.prev = -1
+
+    def sample(self, batch_size: int) -> Batch:
+        """Draw ``batch_size`` transitions ``(s, a, s', r, d)`` from the map (Section 4).
+
+        ``uniform-node`` (paper): ``s`` uniform over nodes with an outgoing temporal edge,
+        then ``s'`` with probability ``T^C[s,s'] / sum_i T^C[s,i]``. ``edge-count`` (the
+        authors' code): an edge with probability ``T^C[s,s'] / sum T^C``. Then
+        ``a = T^A[s,s']``, ``r = T^R[s,s']``, ``d = d_{s'}``; states are node positions.
+        """
+        batch_size = check_batch_size(batch_size)
+        if self._n_trans == 0:
+            raise ValueError("cannot sample from a GWRReplay with no transition yet: "
+                             "add at least one (state, action, next_state, reward, done)")
+        rng, T = self.rng, self.temporal
+        if self.params["sampling"] == "uniform-node":
+            src = self._src_list[rng.integers(0, self._n_src, size=batch_size)]
+        else:  # a node drawn in proportion to its outgoing count: a uniform linked transition
+            src = self._trans_src[rng.integers(0, self._n_trans, size=batch_size)]
+        starts, degs = T.start[src], T.deg[src]
+        width = int(degs.max())
+        if width == 1:
+            slot = starts
+        else:  # successor j of s with probability T^C[s,j] / sum_i T^C[s,i]
+            offs = np.arange(width)
+            idx = np.minimum(starts[:, None] + offs, T.used - 1)
+            counts = np.where(offs < degs[:, None], T.data["count"][idx], 0).cumsum(axis=1)
+            u = rng.integers(0, counts[:, -1])
+            slot = starts + (counts <= u[:, None]).sum(axis=1)
+        dst = T.nbr[slot]
+        return Batch(
+            self._w[src],
+            T.data["action"][slot],
+            self._w[dst],
+            T.data["reward"][slot][:, None],
+            self._done[dst][:, None],
+        )
+
+    def __len__(self) -> int:
+        return self.n
+
+    @property
+    def num_edges(self) -> int:
+        """Temporal edges (distinct ``i -> j`` pairs)."""
+        return self.temporal.live
+
+    @property
+    def num_transitions(self) -> int:
+        """Transitions linked into the map so far (the sum of ``T^C``)."""
+        return self._n_trans
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held: node arrays, both edge structures, sampling indexes, chain states."""
+        node = sum(a.nbytes for a in (self._P, self._wT, self._h, self._done, self._sqn,
+                                      self._out_total, self._src_pos))
+        chains = sum(c.context.nbytes + (c.last.nbytes if c.last is not None else 0)
+                     for c in self._chains.values())
+        return (node + self.temporal.nbytes + self.neighbours.nbytes + self._src_list.nbytes
+                + self._trans_src.nbytes + chains)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Read-only view of the node positions ``w`` (N, d)."""
+        v = self._w[: self.n]
+        v.flags.writeable = False
+        return v
+
+    # =========================================================================================
+    # one input state (Algorithm 2)
+
+    def _input(self, x: np.ndarray, ch: _Chain, link: tuple[np.ndarray, float, float] | None) -> None:
+        C = ch.context
+        b, s, dist_b = self._bmus(x, C)  # line 5
+        activation = float(np.exp(-dist_b))  # a_b = exp(-dist)
+        h_b = float(self._h[b])
+        habituated = h_b < self.h_T if self.params["strict_habituation"] else h_b <= self.h_T
+        done = link[2] if link is not None else 0.0
+        insert = activation < self.a_T and habituated  # line 6
+        if insert:
+            node = self._new_node(x, C, done)  # line 7: w_r = x (not halfway), d_r = d_t (Eq. 2)
+            self.neighbours.connect(node, b)  # line 8
+            self.neighbours.connect(node, s)
+            self.neighbours.disconnect(b, s)
+        else:
+            node = b
+            self.neighbours.connect(b, s)  # line 11: create or reset (age 0)
+            self._adapt(b, x, C)  # lines 12 and 15
+            if link is not None:  # line 13, Eq. 1: d_b <- phi * d_t + (1 - phi) * d_b
+                phi = self.params["phi"]
+                self._done[b] = phi * done + (1.0 - phi) * self._done[b]
+        if link is not None and ch.prev >= 0:
+            self._link(ch.prev, node, link[0], link[1])  # lines 9c / 13, Eqs. 3-5
+        self._update_context(ch, node)  # line 17
+        ch.prev = node
+        if not insert:  # line 14: age b's edges, drop old ones, then (optionally) lone nodes
+            partners = self.neighbours.age_and_prune(b, self.params["max_edge_age"])
+            if self.params["remove_isolated_nodes"] and partners:
+                lone = {j for j in partners if self.neighbours.degree(j) == 0}
+                for j in sorted(lone, reverse=True):  # descending: a swap never moves a pending one
+                    self._remove_node(j)
+
+    def _adapt(self, b: int, x: np.ndarray, C: np.ndarray) -> None:
+        """Move the BMU and its neighbours toward the input, then habituate them."""
+        p = self.params
+        nbrs = self.neighbours.neighbours(b)
+        P, h = self._P, self._h
+        target = np.concatenate([x[None], C])  # rows: x, C_1..C_K
+        # w_b += eps_B * h_b * (x - w_b);  c_{b,k} += eps_B * h_b * (C_k - c_{b,k})
+        P[b] += (np.float32(p["eps_b"]) * h[b]) * (target - P[b])
+        # every neighbour n: w_n += eps_N * h_n * (x - w_n), same for its contexts
+        if len(nbrs):
+            step_n = np.float32(p["eps_n"]) * h[nbrs]
+            P[nbrs] += step_n[:, None, None] * (target - P[nbrs])
+        moved = np.append(nbrs, b)
+        self._refresh_sqn(moved)
+        # habituation: h <- h + tau * kappa * (1 - h) - tau  (tau_B for b, tau_N for neighbours)
+        tb, tn, kappa = p["tau_b"], p["tau_n"], p["kappa"]
+        h[b] += np.float32(tb * kappa) * (1 - h[b]) - np.float32(tb)
+        if len(nbrs):
+            h[nbrs] += np.float32(tn * kappa) * (1 - h[nbrs]) - np.float32(tn)
+
+    def _link(self, p: int, j: int, action: np.ndarray, reward: float) -> None:
+        """Temporal edge ``p -> j``: Eq. 3 ``T^C += 1``; Eqs. 4-5 average action and reward
+        (the first time they are set to ``a_t``, ``r_t``)."""
+        T = self.temporal
+        slot = T.find(p, j)
+        if slot < 0:
+            slot = T.append(p, j)
+            T.data["count"][slot] = 1
+            T.data["action"][slot] = action  # T^A(1) = a_t
+            T.data["reward"][slot] = reward  # T^R(1) = r_t
+        else:
+            phi = np.float32(self.params["phi"])
+            T.data["count"][slot] += 1  # Eq. 3
+            acts = T.data["action"]
+            acts[slot] = phi * action + (1 - phi) * acts[slot]  # Eq. 4
+            T.data["reward"][slot] = phi * np.float32(reward) + (1 - phi) * T.data["reward"][slot]  # Eq. 5
+        if self._out_total[p] == 0:
+            self._push_source(p)
+        self._out_total[p] += 1
+        if self.params["sampling"] == "edge-count":
+            if self._n_trans == len(self._trans_src):
+                self._trans_src = _grown(self._trans_src, 2 * len(self._trans_src))
+            self._trans_src[self._n_trans] = p
+        self._n_trans += 1
+
+    def _update_context(self, ch: _Chain, b: int) -> None:
+        """Global context for the next input (Gamma-GWR), from b's values after this step:
+        C_1 = beta * c_{b,1} + (1 - beta) * w_b;  C_k = beta * c_{b,k} + (1 - beta) * c_{b,k-1}."""
+        if self.K == 0:
+            return
+        beta = np.float32(self.params["beta"])
+        pb = self._P[b]  # (K+1, d): w_b, c_{b,1..K}
+        ch.context = beta * pb[1:] + (1 - beta) * pb[:-1]
+
+    # =========================================================================================
+    # best-matching units
+
+    def _dist(self, x: np.ndarray, C: np.ndarray, rows: np.ndarray | slice) -> np.ndarray:
+        """Gamma-GWR distance of the nodes ``rows``:
+        ``alpha_0 ||x - w_j|| + sum_k alpha_k ||C_k - c_{j,k}||`` (Euclidean, not squared)."""
+        target = np.concatenate([x[None], C])  # (K+1, d): x, C_1..C_K
+        diff = self._P[rows] - target
+        norms = np.sqrt(np.einsum("mkd,mkd->mk", diff, diff))  # ||x - w_j||, ||C_k - c_{j,k}||
+        # a row sum of non-negative terms: never below its position term (the pre-filter's bound)
+        return (norms * self.alpha).sum(axis=1)
+
+    def _bmus(self, x: np.ndarray, C: np.ndarray) -> tuple[int, int, float]:
+        """Exact BMU and second BMU (ties to the lower index), and the BMU's distance.
+
+        The position term alone is a lower bound of the distance. One matrix-vector product
+        gives ``||x - w_j||^2 - ||x||^2`` for every node; the two best by position give an
+        upper bound ``U`` on the second-best distance; only nodes whose position term can be
+        below ``U`` (with a float32 error margin) are measured in full.
+        """
+        n = self.n
+        if n < self._brute_below:
+            return _top2(self._dist(x, C, slice(0, n)), None)
+        q = np.dot(np.float32(-2.0) * x, self._wT[:, :n])  # -2 x.w_j, the (d, N) layout is fastest
+        q += self._sqn[:n]
+        j0 = int(q.argmin())
+        q0 = q[j0]
+        q[j0] = np.inf
+        j1 = int(q.argmin())
+        q[j0] = q0
+        pair = np.array(sorted((j0, j1)))
+        upper = float(self._dist(x, C, pair).max())
+        xx = float(np.dot(x.astype(np.float64), x))
+        radius = upper / float(self.alpha[0])
+        margin = 16 * (self.state_dim + 4) * _U32 * (self._max_sqn + xx) + 1e-30
+        bound = radius * radius * (1 + 1e-5) + margin - xx
+        cand = np.flatnonzero(q <= bound)
+        if q[j0] > bound or q[j1] > bound:  # cannot happen with the margin above; stay exact anyway
+            cand = np.union1d(cand, pair)
+        return _top2(self._dist(x, C, cand), cand)
+
+    # =========================================================================================
+    # node storage
+
+    def _alloc_nodes(self, cap: int) -> None:
+        d, K = self.state_dim, self.K
+        # one row per node: its position w_j then its contexts c_{j,1..K}
+        self._P = np.zeros((cap, K + 1, d), np.float32)
+        self._wT = np.zeros((d, cap), np.float32)  # positions again, transposed: the pre-filter's
+        self._h = np.ones(cap, np.float32)
+        self._done = np.zeros(cap, np.float32)
+        self._sqn = np.zeros(cap, np.float32)  # ||w_j||^2, for the BMU pre-filter
+        self._out_total = np.zeros(cap, np.int64)  # sum_i T^C[j, i]
+        self._src_pos = np.full(cap, -1, np.int32)  # position in _src_list, -1 if absent
+
+    @property
+    def _w(self) -> np.ndarray:
+        """Node positions (a strided view of ``_P``)."""
+        return self._P[:, 0]
+
+    def _grow_nodes(self) -> None:
+        old = len(self._w)
+        new = 2 * old
+        keep = {k: getattr(self, k) for k in ("_P", "_h", "_done", "_sqn", "_out_total", "_src_pos")}
+        wT = self._wT
+        self._alloc_nodes(new)
+        for k, arr in keep.items():
+            getattr(self, k)[:old] = arr
+        self._wT[:, :old] = wT
+        self._src_list = _grown(self._src_list, new)
+        self.temporal.grow_nodes(new)
+        self.neighbours.grow_nodes(new)
+
+    def _new_node(self, x: np.ndarray, C: np.ndarray, done: float) -> int:
+        if self.n == len(self._w):
+            self._grow_nodes()
+        r = self.n
+        self._P[r, 0] = x
+        self._P[r, 1:] = C  # c_{r,k} = C_k
+        self._h[r] = 1.0
+        self._done[r] = done  # Eq. 2
+        self._out_total[r] = 0
+        self._src_pos[r] = -1
+        self.n += 1
+        self._refresh_sqn(np.array([r]))
+        return r
+
+    def _refresh_sqn(self, rows: np.ndarray) -> None:
+        """Positions of ``rows`` changed: update the pre-filter's copy and ``||w||^2``."""
+        w = self._w[rows]
+        self._wT[:, rows] = w.T
+        sq = np.einsum("ij,ij->i", w, w)
+        self._sqn[rows] = sq
+        self._max_sqn = max(self._max_sqn, float(sq.max()))
+
+    def _push_source(self, j: int) -> None:
+        self._src_pos[j] = self._n_src
+        self._src_list[self._n_src] = j
+        self._n_src += 1
+
+    def _drop_source(self, j: int) -> None:
+        pos = int(self._src_pos[j])
+        last = int(self._src_list[self._n_src - 1])
+        self._src_list[pos] = last
+        self._src_pos[last] = pos
+        self._src_pos[j] = -1
+        self._n_src -= 1
+
+    def _drop_transitions(self, src: int, count: int) -> None:
+        """Forget ``count`` linked transitions that left ``src`` (edge-count sampling index)."""
+        self._n_trans -= count
+        if self.params["sampling"] != "edge-count":
+            return
+        live = self._trans_src[: self._n_trans + count]
+        hits = np.flatnonzero(live == src)[:count]
+        keep = np.ones(len(live), bool)
+        keep[hits] = False
+        kept = live[keep]
+        self._trans_src[: len(kept)] = kept
+
+    def _remove_node(self, r: int) -> None:
+        """Remove node ``r`` and its temporal edges (Algorithm 2 line 14); the last node
+        takes its index, and every structure that named it is renamed."""
+        T = self.temporal
+        # temporal edges into r
+        slots, _ = T.live_slots()
+        into = slots[T.nbr[slots] == r]
+        srcs = T.sources()[T.nbr[slots] == r]
+        for p, slot in zip(srcs.tolist(), into.tolist()):
+            if p == r:
+                continue  # a self-loop goes with r's own edges below
+            c = int(T.data["count"][slot])
+            T.remove(p, r)
+            self._out_total[p] -= c
+            self._drop_transitions(p, c)
+            if self._out_total[p] == 0:
+                self._drop_source(p)
+        # temporal edges out of r
+        if self._out_total[r] > 0:
+            self._drop_transitions(r, int(self._out_total[r]))
+            self._drop_source(r)
+            self._out_total[r] = 0
+        T.clear(r)
+        for ch in self._chains.values():
+            if ch.prev == r:
+                ch.prev = -1  # the chain's next input cannot link to a node that is gone
+        last = self.n - 1
+        if r != last:  # swap-remove: move the last node into the hole
+            for arr in (self._P, self._h, self._done, self._sqn, self._out_total):
+                arr[r] = arr[last]
+            self._wT[:, r] = self._wT[:, last]
+            T.move_node(last, r)
+            self.neighbours.move_node(last, r)
+            pos = int(self._src_pos[last])
+            self._src_pos[r] = pos
+            if pos >= 0:
+                self._src_list[pos] = r
+            if self.params["sampling"] == "edge-count":
+                ts = self._trans_src[: self._n_trans]
+                ts[ts == last] = r
+            for ch in self._chains.values():
+                if ch.prev == last:
+                    ch.prev = r
+        self._src_pos[last] = -1
+        self.n -= 1
+
+    def _chain(self, chain: Any) -> _Chain:
+        if isinstance(chain, bool) or not isinstance(chain, (int, np.integer)) or chain < 0:
+            raise ValueError(f"chain must be a non-negative integer; got {chain!r}")
+        ch = self._chains.get(int(chain))
+        if ch is None:
+            ch = _Chain(-1, None, np.zeros((self.K, self.state_dim), np.float32))
+            self._chains[int(chain)] = ch
+        return ch
+
+    # =========================================================================================
+    # persistence: one .npz, no pickle
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the whole memory, its random state included, atomically to ``path`` (.npz)."""
+        n = self.n
+        ids = sorted(self._chains)
+        chains = [self._chains[i] for i in ids]
+        arrays: dict[str, np.ndarray] = {
+            "w": self._w[:n],
+            "ctx": self._P[:n, 1:],
+            "h": self._h[:n],
+            "done": self._done[:n],
+            "out_total": self._out_total[:n],
+            "src_list": self._src_list[: self._n_src],
+            "trans_src": self._trans_src[: self._n_trans],
+            "chain_id": np.array(ids, np.int64),
+            "chain_prev": np.array([c.prev for c in chains], np.int64),
+            "chain_has_last": np.array([c.last is not None for c in chains], bool),
+            "chain_last": np.array([c.last if c.last is not None else np.zeros(self.state_dim, np.float32)
+                                    for c in chains], np.float32).reshape(len(ids), self.state_dim),
+            "chain_context": np.array([c.context for c in chains], np.float32).reshape(
+                len(ids), self.K, self.state_dim),
+        }
+        arrays.update(self.temporal.state("t_", n))
+        arrays.update(self.neighbours.state(n))
+        meta = {
+            "kind": self.KIND,
+            "version": 1,
+            "state_dim": self.state_dim,
+            "action_dim": self.action_dim,
+            "params": self.params,
+            "n": n,
+            "n_transitions": self._n_trans,
+            "max_sqn": self._max_sqn,
+            "rng": rng_state_json(self.rng),
+        }
+        save_npz_atomic(path, meta, arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> GWRReplay:
+        """Read a memory written by :meth:`save`; ``MemoryFileError`` (a ``ValueError``) if the
+        file is not one, or is damaged."""
+        meta, arrays = load_npz(path, cls.KIND)
+        try:
+            mem = cls(meta["state_dim"], meta["action_dim"], **meta["params"])
+            n, n_trans = int(meta["n"]), int(meta["n_transitions"])
+            rng = rng_from_json(meta["rng"])
+            max_sqn = float(meta["max_sqn"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise MemoryFileError(f"{str(path)!r} has an invalid GWRReplay header ({exc})") from exc
+        d, K = mem.state_dim, mem.K
+        n_chain = len(arrays.get("chain_id", ()))
+        require_arrays(path, arrays, {
+            "w": (n, d), "ctx": (n, K, d), "h": (n,), "done": (n,), "out_total": (n,),
+            "src_list": (None,), "trans_src": (None,), "chain_id": (None,), "chain_prev": (n_chain,),
+            "chain_has_last": (n_chain,), "chain_last": (n_chain, d), "chain_context": (n_chain, K, d),
+            "t_start": (n,), "t_deg": (n,), "t_cap": (n,), "t_nbr": (None,), "t_count": (None,),
+            "t_action": (None, mem.action_dim), "t_reward": (None,),
+            "nb_start": (n,), "nb_deg": (n,), "nb_cap": (n,), "nb_nbr": (None,), "nb_eid": (None,),
+            "nb_age": (None,), "nb_free": (None,),
+        })
+        try:
+            if n < 2:
+                raise ValueError(f"a map has at least 2 nodes, the file says {n}")
+            while len(mem._w) < n:
+                mem._grow_nodes()
+            mem.n = n
+            mem._P[:n, 0], mem._P[:n, 1:] = arrays["w"], arrays["ctx"]
+            mem._h[:n], mem._done[:n] = arrays["h"], arrays["done"]
+            mem._out_total[:n] = arrays["out_total"]
+            mem.temporal.restore("t_", arrays, n)
+            mem.neighbours.restore(arrays, n)
+            src = arrays["src_list"].astype(np.int32)
+            mem._src_list = _grown(mem._src_list, max(len(mem._src_list), len(src)))
+            mem._src_list[: len(src)] = src
+            mem._n_src = len(src)
+            mem._src_pos[:] = -1
+            mem._src_pos[src] = np.arange(len(src), dtype=np.int32)
+            if sorted(src.tolist()) != np.flatnonzero(mem._out_total[:n] > 0).tolist():
+                raise ValueError("the source list does not match the temporal edges")
+            if int(mem._out_total[:n].sum()) != n_trans:
+                raise ValueError("edge counts do not add up to the number of transitions")
+            ts = arrays["trans_src"].astype(np.int32)
+            if mem.params["sampling"] == "edge-count":
+                if len(ts) != n_trans:
+                    raise ValueError("the transition index does not match the edge counts")
+                mem._trans_src = np.zeros(max(64, len(ts)), np.int32)
+                mem._trans_src[: len(ts)] = ts
+            mem._n_trans = n_trans
+            mem._refresh_sqn(np.arange(n))
+            mem._max_sqn = max(max_sqn, mem._max_sqn)
+            mem._chains = {}
+            for i, cid in enumerate(arrays["chain_id"].tolist()):
+                prev = int(arrays["chain_prev"][i])
+                if not -1 <= prev < n:
+                    raise ValueError(f"chain {cid} points at node {prev}, which does not exist")
+                last = arrays["chain_last"][i].copy() if arrays["chain_has_last"][i] else None
+                mem._chains[int(cid)] = _Chain(prev, last, arrays["chain_context"][i].copy())
+            mem.rng = rng
+        except (ValueError, IndexError) as exc:
+            raise MemoryFileError(f"{str(path)!r} is not a consistent GWRReplay file ({exc})") from exc
+        return mem
+
+    def __repr__(self) -> str:
+        return (f"GWRReplay(nodes={self.n}, edges={self.num_edges}, transitions={self._n_trans}, "
+                f"a_T={self.a_T}, h_T={self.h_T}, K={self.K})")
+
+
+def _top2(dist: np.ndarray, idx: np.ndarray | None) -> tuple[int, int, float]:
+    """Smallest and second-smallest entries (first occurrence wins a tie)."""
+    b = int(dist.argmin())
+    best = float(dist[b])
+    dist[b] = np.inf
+    s = int(dist.argmin())
+    if idx is not None:
+        return int(idx[b]), int(idx[s]), best
+    return b, s, best
+
+
+def _grown(arr: np.ndarray, size: int) -> np.ndarray:
+    out = np.zeros(size, arr.dtype)
+    out[: len(arr)] = arr
+    return out
+
+
+def _check_params(**p: Any) -> dict[str, Any]:
+    """Validate the Table 1 parameters; return them as plain Python values."""
+    out: dict[str, Any] = {}
+    for name in ("activation_threshold", "habituation_threshold"):
+        v = check_scalar(name, p[name])
+        if not 0.0 < v <= 1.0:
+            raise ValueError(f"{name} must be in (0, 1]; got {v}")
+        out[name] = v
+    for name in ("tau_b", "tau_n", "phi"):
+        v = check_scalar(name, p[name])
+        if not 0.0 < v <= 1.0:
+            raise ValueError(f"{name} must be in (0, 1]; got {v}")
+        out[name] = v
+    for name in ("beta", "eps_b", "eps_n"):
+        v = check_scalar(name, p[name])
+        if not 0.0 <= v <= 1.0:
+            raise ValueError(f"{name} must be in [0, 1]; got {v}")
+        out[name] = v
+    kappa = check_scalar("kappa", p["kappa"])
+    if kappa <= 0:
+        raise ValueError(f"kappa must be positive; got {kappa}")
+    out["kappa"] = kappa
+    for name, low in (("context_depth", 0), ("max_edge_age", 1)):
+        v = p[name]
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+            raise ValueError(f"{name} must be an integer >= {low}; got {v!r}")
+        out[name] = int(v)
+    for name in ("remove_isolated_nodes", "strict_habituation"):
+        if not isinstance(p[name], (bool, np.bool_)):
+            raise ValueError(f"{name} must be True or False; got {p[name]!r}")
+        out[name] = bool(p[name])
+    if p["sampling"] not in SAMPLING_MODES:
+        raise ValueError(f"sampling must be one of {SAMPLING_MODES}; got {p['sampling']!r}")
+    out["sampling"] = p["sampling"]
+    return out

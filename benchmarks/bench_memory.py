@@ -1,0 +1,86 @@
+"""Speed and size of GWR-R against the FIFO baseline, measured in the same run.
+
+For d=17, A=6, K=4 (HalfCheetah's shapes) it grows one GWR-R map to N = 1k, 10k, 50k, 100k
+nodes and, at each N, times ``add`` and ``sample(64)`` and reads ``nbytes`` per node, beside a
+FIFO holding N rows. The stream is a random walk (step 0.1 per dimension), so almost every input
+becomes a node, as at a high activation threshold; a few states revisit old ground so that the
+update path is timed too.
+
+    python benchmarks/bench_memory.py [--sizes 1000 10000 50000 100000] [--reps 400]
+
+Targets on a 2-core machine: add <= 0.5 ms at 50k nodes and <= 1 ms at 100k; sample(64) <= 3x
+the FIFO's and flat in N. Figures are medians; the machine is shared, so read ratios, not ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from mapreplay import FIFOReplay, GWRReplay
+
+D, A = 17, 6
+
+
+def median_us(fn, reps: int) -> float:
+    times = np.empty(reps)
+    for i in range(reps):
+        t0 = time.perf_counter()
+        fn(i)
+        times[i] = time.perf_counter() - t0
+    return float(np.median(times) * 1e6)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1_000, 10_000, 50_000, 100_000])
+    ap.add_argument("--reps", type=int, default=400, help="timed calls per figure")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+
+    rng = np.random.default_rng(args.seed)
+    total = max(args.sizes) + args.reps * (len(args.sizes) + 2) + 10
+    walk = np.cumsum(0.1 * rng.standard_normal((total + 1, D)), axis=0).astype(np.float32)
+    actions = rng.uniform(-1, 1, (total, A)).astype(np.float32)
+    rewards = rng.standard_normal(total).astype(np.float32)
+
+    gwr = GWRReplay(D, A, activation_threshold=0.95, habituation_threshold=1.0, context_depth=4, seed=0)
+    fifo = FIFOReplay(D, A, seed=0)
+    t = 0
+
+    def feed(i: int) -> None:
+        nonlocal t
+        gwr.add(walk[t], actions[t], walk[t + 1], rewards[t], False)
+        t += 1
+
+    def feed_fifo(i: int) -> None:
+        j = len(fifo) % total
+        fifo.add(walk[j], actions[j], walk[j + 1], rewards[j], False)
+
+    print(f"GWR-R vs FIFO, d={D}, A={A}, K=4, a_T=0.95, h_T=1, {args.reps} timed calls each")
+    header = (f"{'nodes':>8} | {'add GWR':>9} {'add FIFO':>9} {'ratio':>6} | {'sample GWR':>10} "
+              f"{'sample FIFO':>11} {'ratio':>6} | {'B/node GWR':>10} {'B/row FIFO':>10} {'ratio':>6}")
+    print(header)
+    print("-" * len(header))
+    for n in sorted(args.sizes):
+        while len(gwr) < n:
+            feed(0)
+        while len(fifo) < len(gwr):
+            feed_fifo(0)
+        add_g = median_us(feed, args.reps)
+        add_f = median_us(feed_fifo, args.reps)
+        samp_g = median_us(lambda i: gwr.sample(64), args.reps)
+        samp_f = median_us(lambda i: fifo.sample(64), args.reps)
+        bg, bf = gwr.nbytes / len(gwr), fifo.nbytes / len(fifo)
+        print(f"{len(gwr):>8} | {add_g:>7.1f}us {add_f:>7.1f}us {add_g / add_f:>6.1f} | "
+              f"{samp_g:>8.1f}us {samp_f:>9.1f}us {samp_g / samp_f:>6.2f} | "
+              f"{bg:>10.0f} {bf:>10.0f} {bg / bf:>6.2f}", flush=True)
+    print(f"\nfinal map: {gwr!r}; {gwr.nbytes / 2**20:.1f} MiB against FIFO "
+          f"{fifo.nbytes / 2**20:.1f} MiB for {len(fifo)} rows")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,211 @@
+"""Sparse per-node edge lists for the map: each node owns a slab (a short contiguous run) of an
+arena of edge slots, CSR with slack. Memory grows with the number of edges, never N x N.
+
+A slab that fills up moves to the end of the arena at twice its size; the arena is compacted
+when the dead slots it leaves behind outnumber the live ones, so the arena stays O(edges).
+Edges leaving node ``i`` are ``nbr[start[i] : start[i] + deg[i]]``, which is what makes
+vectorised sampling of a successor cheap (see ``GWRReplay.sample``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+_MIN_SLAB = 2
+
+
+class SlabGraph:
+    """Directed adjacency lists with per-edge payload arrays.
+
+    ``payload`` maps a name to ``(dtype, trailing_shape)``; ``self.data[name][slot]`` is that
+    field of the edge stored in arena ``slot``. Slots move on compaction and on removal, so
+    callers hold node ids, never slots, across calls that can insert or remove.
+    """
+
+    def __init__(self, payload: dict[str, tuple[Any, tuple[int, ...]]], node_capacity: int = 16,
+                 arena_capacity: int = 64):
+        self._spec = payload
+        self.start = np.zeros(node_capacity, np.int64)
+        self.deg = np.zeros(node_capacity, np.int32)
+        self.cap = np.zeros(node_capacity, np.int32)
+        self.nbr = np.full(arena_capacity, -1, np.int32)
+        self.data = {k: np.zeros((arena_capacity, *shape), dt) for k, (dt, shape) in payload.items()}
+        self.used = 0  # arena high-water mark
+        self.live = 0  # edges stored (sum of deg)
+
+    # -- sizes -------------------------------------------------------------------------------
+    @property
+    def nbytes(self) -> int:
+        return (self.start.nbytes + self.deg.nbytes + self.cap.nbytes + self.nbr.nbytes
+                + sum(a.nbytes for a in self.data.values()))
+
+    def grow_nodes(self, capacity: int) -> None:
+        """Make room for node ids below ``capacity``."""
+        old = len(self.start)
+        if capacity <= old:
+            return
+        for name in ("start", "deg", "cap"):
+            arr = getattr(self, name)
+            new = np.zeros(capacity, arr.dtype)
+            new[:old] = arr
+            setattr(self, name, new)
+
+    def _grow_arena(self, capacity: int) -> None:
+        nbr = np.full(capacity, -1, np.int32)
+        nbr[: self.used] = self.nbr[: self.used]
+        self.nbr = nbr
+        for k, arr in self.data.items():
+            new = np.zeros((capacity, *arr.shape[1:]), arr.dtype)
+            new[: self.used] = arr[: self.used]
+            self.data[k] = new
+
+    def compact(self) -> None:
+        """Pack every slab at the front of the arena (keeping each slab's order and slack)."""
+        caps = self.cap.astype(np.int64)
+        new_start = np.concatenate(([0], np.cumsum(caps)[:-1]))
+        src, offset = self.live_slots()
+        dst = np.repeat(new_start, self.deg.astype(np.int64)) + offset
+        need = int(caps.sum())
+        size = max(len(self.nbr), need)
+        nbr = np.full(size, -1, np.int32)
+        nbr[dst] = self.nbr[src]
+        self.nbr = nbr
+        for k, arr in self.data.items():
+            new = np.zeros((size, *arr.shape[1:]), arr.dtype)
+            new[dst] = arr[src]
+            self.data[k] = new
+        self.start = new_start.astype(np.int64)
+        self.used = need
+
+    # -- queries -----------------------------------------------------------------------------
+    def live_slots(self) -> tuple[np.ndarray, np.ndarray]:
+        """Arena slots of every stored edge, node by node in slab order, and each one's
+        offset inside its slab."""
+        degs = self.deg.astype(np.int64)
+        offset = np.arange(int(degs.sum())) - np.repeat(np.cumsum(degs) - degs, degs)
+        return np.repeat(self.start, degs) + offset, offset
+
+    def sources(self) -> np.ndarray:
+        """The source node of every edge, aligned with :meth:`live_slots`."""
+        return np.repeat(np.arange(len(self.deg)), self.deg.astype(np.int64))
+
+    def targets(self, i: int) -> np.ndarray:
+        """View of the node ids that ``i`` points to, in slab order."""
+        s = int(self.start[i])
+        return self.nbr[s : s + int(self.deg[i])]
+
+    def slots(self, i: int) -> slice:
+        s = int(self.start[i])
+        return slice(s, s + int(self.deg[i]))
+
+    def find(self, i: int, j: int) -> int:
+        """Arena slot of the edge ``i -> j``, or -1."""
+        s, deg = int(self.start[i]), int(self.deg[i])
+        try:  # slabs are short: a Python scan beats a numpy call here
+            return s + self.nbr[s : s + deg].tolist().index(j)
+        except ValueError:
+            return -1
+
+    # -- updates -----------------------------------------------------------------------------
+    def append(self, i: int, j: int) -> int:
+        """Add the edge ``i -> j`` (the caller has checked it is absent) and return its slot;
+        its payload is zero until the caller fills it."""
+        deg, cap = int(self.deg[i]), int(self.cap[i])
+        if deg == cap:
+            self._move_slab(i, max(_MIN_SLAB, 2 * cap))
+        slot = int(self.start[i]) + deg
+        self.nbr[slot] = j
+        for arr in self.data.values():
+            arr[slot] = 0
+        self.deg[i] = deg + 1
+        self.live += 1
+        return slot
+
+    def _move_slab(self, i: int, new_cap: int) -> None:
+        if self.used + new_cap > len(self.nbr):
+            if (self.used - self.live) > self.live:  # mostly dead slots: pack first
+                self.compact()
+            if self.used + new_cap > len(self.nbr):
+                self._grow_arena(max(2 * len(self.nbr), self.used + new_cap))
+        old, deg = int(self.start[i]), int(self.deg[i])
+        new = self.used
+        if deg:
+            self.nbr[new : new + deg] = self.nbr[old : old + deg]
+            for arr in self.data.values():
+                arr[new : new + deg] = arr[old : old + deg]
+        self.start[i], self.cap[i] = new, new_cap
+        self.used += new_cap
+
+    def remove(self, i: int, j: int) -> None:
+        """Drop the edge ``i -> j`` (the last edge of the slab takes its place)."""
+        slot = self.find(i, j)
+        if slot < 0:
+            raise KeyError(f"no edge {i} -> {j}")
+        last = int(self.start[i]) + int(self.deg[i]) - 1
+        if slot != last:
+            self.nbr[slot] = self.nbr[last]
+            for arr in self.data.values():
+                arr[slot] = arr[last]
+        self.nbr[last] = -1
+        self.deg[i] -= 1
+        self.live -= 1
+
+    def clear(self, i: int) -> None:
+        """Drop every edge leaving ``i`` (its slab stays allocated, empty)."""
+        self.nbr[self.slots(i)] = -1
+        self.live -= int(self.deg[i])
+        self.deg[i] = 0
+
+    def move_node(self, old: int, new: int) -> None:
+        """Node ``old`` becomes node ``new`` (whose slab must be empty): its slab and every edge
+        pointing at it are renamed. Used by swap-remove; O(arena), removal is rare."""
+        self.nbr[: self.used][self.nbr[: self.used] == old] = new
+        # `new`'s own (empty) slab becomes dead space until the next compaction
+        self.start[new], self.deg[new], self.cap[new] = self.start[old], self.deg[old], self.cap[old]
+        self.start[old], self.deg[old], self.cap[old] = 0, 0, 0
+
+    # -- persistence -------------------------------------------------------------------------
+    def state(self, prefix: str, n: int) -> dict[str, np.ndarray]:
+        """The arrays needed to rebuild the first ``n`` nodes' slabs (compacted copy)."""
+        self.compact()
+        out = {
+            f"{prefix}start": self.start[:n].copy(),
+            f"{prefix}deg": self.deg[:n].copy(),
+            f"{prefix}cap": self.cap[:n].copy(),
+            f"{prefix}nbr": self.nbr[: self.used].copy(),
+        }
+        for k, arr in self.data.items():
+            out[f"{prefix}{k}"] = arr[: self.used].copy()
+        return out
+
+    def restore(self, prefix: str, arrays: dict[str, np.ndarray], n: int) -> None:
+        """Inverse of :meth:`state`; raises ``ValueError`` on inconsistent arrays."""
+        start = arrays[f"{prefix}start"].astype(np.int64)
+        deg = arrays[f"{prefix}deg"].astype(np.int32)
+        cap = arrays[f"{prefix}cap"].astype(np.int32)
+        nbr = arrays[f"{prefix}nbr"].astype(np.int32)
+        used = len(nbr)
+        if not (start.shape == deg.shape == cap.shape == (n,)):
+            raise ValueError(f"edge tables {prefix!r} do not match {n} nodes")
+        if (deg < 0).any() or (deg > cap).any() or (start < 0).any() or (start + cap > used).any():
+            raise ValueError(f"edge tables {prefix!r} have slabs outside the arena")
+        for k, (dt, shape) in self._spec.items():
+            if arrays[f"{prefix}{k}"].shape != (used, *shape):
+                raise ValueError(f"edge payload {prefix}{k} has the wrong shape")
+        self.grow_nodes(max(n, len(self.start)))
+        self.start[:] = 0
+        self.deg[:] = 0
+        self.cap[:] = 0
+        self.start[:n], self.deg[:n], self.cap[:n] = start, deg, cap
+        self.used = 0
+        self._grow_arena(max(64, used))
+        self.nbr[:used] = nbr
+        for k in self._spec:
+            self.data[k][:used] = arrays[f"{prefix}{k}"]
+        self.used = used
+        self.live = int(deg.sum())
+        live_targets = self.nbr[self.live_slots()[0]]
+        if len(live_targets) and (live_targets.min() < 0 or live_targets.max() >= n):
+            raise ValueError(f"edge tables {prefix!r} point at nodes that do not exist")
