@@ -1,0 +1,5 @@
+"""Agents that learn from a replay memory."""
+
+from mapreplay.agents.ddpg import DDPG
+
+__all__ = ["DDPG"]

@@ -1,0 +1,255 @@
+"""Every setting of one training run, in one flat dataclass (tyro turns it into the flags of
+``mapreplay train``). Defaults are the paper's (Table 1, Algorithm 1, Section 5.1)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+MEMORIES = ("gwr", "fifo")
+AGENTS = ("ddpg",)  # issue 5 adds sb3-td3 / sb3-sac / sb3-ddpg; see make_agent in train.py
+
+# the GWRReplay keyword arguments, in its signature's order, under the same names here
+GWR_KEYS = (
+    "activation_threshold",
+    "habituation_threshold",
+    "tau_b",
+    "tau_n",
+    "kappa",
+    "phi",
+    "context_depth",
+    "beta",
+    "max_edge_age",
+    "eps_b",
+    "eps_n",
+    "remove_isolated_nodes",
+    "sampling",
+)
+
+# fields that only say how a run is shown or stored, not what it computes
+NON_RESULT_KEYS = ("runs_dir", "run_name", "progress", "checkpoint_every")
+
+
+@dataclass
+class TrainConfig:
+    """Train a DDPG agent from a replay memory (GWR-R or the FIFO baseline): Algorithm 1 of
+    Hafez et al. 2023 with the settings of its Table 1."""
+
+    # --- the task and the run ------------------------------------------------------------
+    env: str = "InvertedPendulum-v5"
+    """Gymnasium environment id (Box observations and actions)."""
+    memory: Literal["gwr", "fifo"] = "gwr"
+    """Replay memory: gwr (the map, GWR-R) or fifo (the baseline buffer)."""
+    seed: int = 0
+    """Seeds torch, numpy, the environment, its action space and the memory."""
+    max_timesteps: int = 100_000
+    """Environment steps in all (Algorithm 1)."""
+    start_timesteps: int = 15_000
+    """Random-action steps before the first update (Algorithm 1)."""
+    eval_freq: int = 2_500
+    """Evaluate at step 0 and every this many steps (and at the end)."""
+    eval_episodes: int = 6
+    """Noise-free episodes per evaluation, on an environment seeded seed + 100."""
+
+    # --- DDPG (Table 1) ------------------------------------------------------------------
+    agent: str = "ddpg"
+    """Agent that learns from the memory (ddpg; more in issue 5)."""
+    batch_size: int = 64
+    """Transitions per gradient step."""
+    discount: float = 0.99
+    """Discount factor gamma."""
+    tau: float = 0.005
+    """Target network soft-update rate."""
+    actor_lr: float = 4e-4
+    """Actor Adam learning rate."""
+    critic_lr: float = 1e-3
+    """Critic Adam learning rate."""
+    critic_weight_decay: float = 1e-2
+    """Critic Adam L2 weight decay."""
+    expl_noise: float = 0.1
+    """Std of the Gaussian exploration noise, as a fraction of the action range's half-width."""
+
+    # --- GWR-R (Table 1; names as GWRReplay's keywords) -----------------------------------
+    activation_threshold: float = 0.95
+    """a_T: insert a node when the BMU's activation is below this (GWR-R only)."""
+    habituation_threshold: float = 0.8
+    """h_T: ...and the BMU's habituation is at most this (GWR-R only)."""
+    tau_b: float = 0.3
+    """Habituation rate of the BMU."""
+    tau_n: float = 0.1
+    """Habituation rate of the BMU's neighbours."""
+    kappa: float = 1.05
+    """Habituation shape; h converges to 1 - 1/kappa."""
+    phi: float = 0.7
+    """Averaging weight of new action / reward / done values (Eqs. 1, 4, 5)."""
+    context_depth: int = 4
+    """K: temporal context vectors per node (0 = plain GWR)."""
+    beta: float = 0.7
+    """Context blending factor of the global context."""
+    max_edge_age: int = 10
+    """Neighbourhood edges older than this are removed."""
+    eps_b: float = 0.1
+    """Learning rate of the BMU."""
+    eps_n: float = 0.001
+    """Learning rate of the BMU's neighbours."""
+    remove_isolated_nodes: bool = False
+    """Remove nodes left without neighbourhood edges (Algorithm 2 l. 14; off as published)."""
+    sampling: str = "uniform-node"
+    """GWR-R sampling: uniform-node (paper text) or the memory's other named option."""
+
+    # --- FIFO ------------------------------------------------------------------------------
+    capacity: int = 1_000_000
+    """FIFO capacity in transitions (fifo only)."""
+
+    # --- output -----------------------------------------------------------------------------
+    runs_dir: str = "runs"
+    """Folder that holds the run folders."""
+    run_name: str | None = None
+    """Run folder name (default {env}__{memory}__{seed}__{time})."""
+    checkpoint_every: int = 0
+    """Save a resumable checkpoint every this many steps (0 = only on Ctrl-C)."""
+    torch_threads: int = 1
+    """torch.set_num_threads for this run (1: two runs side by side beat one 2-thread run)."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    # ----------------------------------------------------------------------------------------
+
+    def gwr_kwargs(self) -> dict[str, Any]:
+        """The GWRReplay keyword arguments of this config (without seed)."""
+        return {k: getattr(self, k) for k in GWR_KEYS}
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """A config from :meth:`to_dict` output; unknown keys are an error (a typo is not a
+        setting)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown TrainConfig settings: {', '.join(unknown)}")
+        return cls(**data)
+
+    def validate(self, check_env: bool = True) -> TrainConfig:
+        """Raise ``ValueError`` with a one-line message for the first bad setting; with
+        ``check_env`` also make the environment once to check its spaces. Returns ``self``."""
+        _positive_int("max_timesteps", self.max_timesteps)
+        _nonneg_int("start_timesteps", self.start_timesteps)
+        _positive_int("eval_freq", self.eval_freq)
+        _nonneg_int("eval_episodes", self.eval_episodes)
+        _positive_int("batch_size", self.batch_size)
+        _nonneg_int("checkpoint_every", self.checkpoint_every)
+        _positive_int("torch_threads", self.torch_threads)
+        _positive_int("capacity", self.capacity)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer; got {self.seed!r}")
+        if self.memory not in MEMORIES:
+            raise ValueError(f"memory must be one of {', '.join(MEMORIES)}; got {self.memory!r}")
+        if self.agent not in AGENTS:
+            raise ValueError(f"agent must be one of {', '.join(AGENTS)}; got {self.agent!r}")
+        _in_range("discount", self.discount, 0.0, 1.0)
+        _in_range("tau", self.tau, 0.0, 1.0, low_open=True)
+        _in_range("expl_noise", self.expl_noise, 0.0, math.inf)
+        for name in ("actor_lr", "critic_lr"):
+            _in_range(name, getattr(self, name), 0.0, math.inf, low_open=True)
+        _in_range("critic_weight_decay", self.critic_weight_decay, 0.0, math.inf)
+        # the paper's ranges; GWRReplay checks its own once more (one source of truth there)
+        _in_range("activation_threshold", self.activation_threshold, 0.0, 1.0, low_open=True)
+        _in_range("habituation_threshold", self.habituation_threshold, 0.0, 1.0, low_open=True)
+        for name in ("tau_b", "tau_n", "eps_b", "eps_n"):
+            _in_range(name, getattr(self, name), 0.0, 1.0, low_open=True)
+        for name in ("phi", "beta"):
+            _in_range(name, getattr(self, name), 0.0, 1.0)
+        _in_range("kappa", self.kappa, 1.0, math.inf, low_open=True)
+        _nonneg_int("context_depth", self.context_depth)
+        _positive_int("max_edge_age", self.max_edge_age)
+        run_name = self.run_name
+        if run_name is not None and (not run_name or "/" in run_name or run_name in (".", "..")):
+            raise ValueError(f"run_name must be a plain folder name; got {self.run_name!r}")
+        if self.memory == "gwr":
+            _check_gwr(self)
+        if check_env:
+            env_spaces(self.env)
+        return self
+
+
+def _positive_int(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive integer; got {value!r}")
+
+
+def _nonneg_int(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"{name} must be a non-negative integer; got {value!r}")
+
+
+def _in_range(name: str, value: Any, low: float, high: float, low_open: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    ok = ok and (value > low if low_open else value >= low) and value <= high
+    if not ok:
+        lo = "(" if low_open else "["
+        hi = "inf)" if high == math.inf else f"{high:g}]"
+        raise ValueError(f"{name} must be in {lo}{low:g}, {hi}; got {value!r}")
+
+
+def _check_gwr(cfg: TrainConfig) -> None:
+    """Let GWRReplay judge its own keywords (a 1-d map costs nothing to build)."""
+    from mapreplay.memory import GWRReplay
+
+    try:
+        GWRReplay(1, 1, seed=0, **cfg.gwr_kwargs())
+    except ValueError as exc:
+        raise ValueError(str(exc).splitlines()[0] if str(exc) else "invalid GWR-R setting") from exc
+    except NotImplementedError:  # placeholder before the map landed
+        pass
+
+
+def env_spaces(env_id: str) -> tuple[int, int]:
+    """``(state_dim, action_dim)`` of ``env_id``; ``ValueError`` unless it is a registered
+    Gymnasium environment with flat Box observations and a bounded Box action space."""
+    import gymnasium as gym
+
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as exc:
+        raise ValueError(f"unknown environment {env_id!r} ({exc})") from exc
+    try:
+        env = gym.make(env_id)
+    except Exception as exc:  # a registered id whose dependencies are missing, etc.
+        msg = f"cannot make environment {env_id!r}: {type(exc).__name__}: {exc}"
+        raise ValueError(msg) from exc
+    try:
+        return check_spaces(env_id, env.observation_space, env.action_space)
+    finally:
+        env.close()
+
+
+def check_spaces(env_id: str, obs_space: Any, act_space: Any) -> tuple[int, int]:
+    import numpy as np
+    from gymnasium.spaces import Box
+
+    for what, space in (("observation", obs_space), ("action", act_space)):
+        if not isinstance(space, Box) or len(space.shape) != 1:
+            raise ValueError(
+                f"{env_id}: the {what} space must be a 1-d Box (continuous vector); got {space}"
+            )
+    if not (np.isfinite(act_space.low).all() and np.isfinite(act_space.high).all()):
+        raise ValueError(f"{env_id}: the action space must be bounded; got {act_space}")
+    return int(obs_space.shape[0]), int(act_space.shape[0])
+
+
+def make_memory(cfg: TrainConfig, state_dim: int, action_dim: int) -> Any:
+    """The replay memory ``cfg`` asks for, seeded from ``cfg.seed``."""
+    if cfg.memory == "gwr":
+        from mapreplay.memory import GWRReplay
+
+        return GWRReplay(state_dim, action_dim, seed=cfg.seed, **cfg.gwr_kwargs())
+    if cfg.memory == "fifo":
+        from mapreplay.memory import FIFOReplay
+
+        return FIFOReplay(state_dim, action_dim, capacity=cfg.capacity, seed=cfg.seed)
+    raise ValueError(f"memory must be one of {', '.join(MEMORIES)}; got {cfg.memory!r}")

@@ -1,0 +1,615 @@
+"""Algorithm 1 of the paper: train an agent on a Gymnasium task from a replay memory, evaluate it,
+and keep everything in one run folder that survives a crash (checkpoints) and a Ctrl-C.
+
+The run folder ``{runs_dir}/{env}__{memory}__{seed}__{time}/`` holds
+
+- ``config.json``   every setting, the package version, library versions, the machine;
+- ``metrics.csv``   one row per evaluation (step 0, every ``eval_freq`` steps, the last step):
+  ``timestep, eval_return_mean, eval_return_std, memory_size, memory_bytes, wall_s, steps_per_s``
+  then the time split ``env_s, act_s, update_s, mem_add_s, mem_sample_s, eval_s`` (cumulative
+  seconds); the wall-clock columns are the only ones that differ between two runs of one seed;
+- ``state.json``    ``running`` / ``interrupted`` / ``finished``, and the current checkpoint;
+- ``checkpoint-NNNNNNNNN/`` the latest checkpoint (agent + optimisers + torch RNG, the memory
+  in its own file format, the loop's position, RNG states and the current episode);
+- at the end ``agent.pt`` (networks and optimisers), ``memory.npz`` and ``summary.json``.
+
+A checkpoint restores the training environment without pickling it: it keeps the state of the
+environment's generator from before the episode's reset and the actions taken since, and replays
+them (MuJoCo is deterministic), then checks that the observation is the one saved.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import os
+import platform
+import shutil
+import signal
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mapreplay.config import NON_RESULT_KEYS, TrainConfig, check_spaces, make_memory
+
+METRIC_COLUMNS = (
+    "timestep",
+    "eval_return_mean",
+    "eval_return_std",
+    "memory_size",
+    "memory_bytes",
+    "wall_s",
+    "steps_per_s",
+)
+TIME_KEYS = ("env_s", "act_s", "update_s", "mem_add_s", "mem_sample_s", "eval_s")
+CSV_COLUMNS = METRIC_COLUMNS + TIME_KEYS
+# columns that measure this machine's speed, not the run's result (left out of comparisons)
+WALL_CLOCK_COLUMNS = ("wall_s", "steps_per_s") + TIME_KEYS
+
+STATE_FILE = "state.json"
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.csv"
+SUMMARY_FILE = "summary.json"
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during training: a checkpoint was saved in ``run_dir`` before this was raised."""
+
+    def __init__(self, run_dir: Path, timestep: int):
+        super().__init__(f"interrupted at step {timestep}; checkpoint saved in {run_dir}")
+        self.run_dir, self.timestep = run_dir, timestep
+
+
+# ------------------------------------------------------------------------------------------------
+# public API
+
+
+def train(cfg: TrainConfig, run_dir: str | os.PathLike[str] | None = None) -> Path:
+    """Run ``cfg`` (Algorithm 1) and return the run folder. With ``run_dir`` naming a folder that
+    holds a run, continue it from its checkpoint (its own ``config.json`` decides; ``cfg`` must
+    agree with it on every setting that changes results); a finished run is returned as is."""
+    cfg.validate(check_env=False)
+    if run_dir is not None and (Path(run_dir) / CONFIG_FILE).exists():
+        saved = load_config(run_dir)
+        diff = [
+            k for k in cfg.to_dict()
+            if k not in NON_RESULT_KEYS and getattr(cfg, k) != getattr(saved, k)
+        ]
+        if diff:
+            raise ValueError(
+                f"{run_dir} was run with other settings ({', '.join(diff)}); "
+                "resume it with resume(run_dir) or pass its own config"
+            )
+        saved.progress = cfg.progress
+        return _Run(saved, Path(run_dir), resume=True).run()
+    cfg.validate(check_env=True)
+    return _Run(cfg, _new_run_dir(cfg, run_dir), resume=False).run()
+
+
+def resume(run_dir: str | os.PathLike[str], progress: bool | None = None) -> Path:
+    """Continue the run in ``run_dir`` from its latest checkpoint (from the start when it has
+    none); ``ValueError`` when ``run_dir`` is not a run folder."""
+    cfg = load_config(run_dir)
+    if progress is not None:
+        cfg.progress = progress
+    return _Run(cfg, Path(run_dir), resume=True).run()
+
+
+def load_config(run_dir: str | os.PathLike[str]) -> TrainConfig:
+    """The :class:`TrainConfig` a run folder was started with."""
+    path = Path(run_dir) / CONFIG_FILE
+    if not Path(run_dir).is_dir():
+        raise ValueError(f"{str(run_dir)!r} is not a run folder (no such directory)")
+    if not path.is_file():
+        raise ValueError(f"{str(run_dir)!r} is not a mapreplay run folder (no {CONFIG_FILE})")
+    try:
+        data = json.loads(path.read_text())
+        return TrainConfig.from_dict(data["config"]).validate(check_env=False)
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{str(path)!r} is not a valid run config ({exc})") from exc
+
+
+def read_metrics(run_dir: str | os.PathLike[str]) -> list[dict[str, float]]:
+    """The rows of a run's ``metrics.csv`` as floats."""
+    with open(Path(run_dir) / METRICS_FILE, newline="") as fh:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+# ------------------------------------------------------------------------------------------------
+# the run
+
+
+def make_agent(cfg: TrainConfig, state_dim: int, action_dim: int, low: Any, high: Any) -> Any:
+    """The learner ``cfg.agent`` names. Dispatch point for issue 5's SB3 agents."""
+    if cfg.agent == "ddpg":
+        from mapreplay.agents import DDPG
+
+        return DDPG(
+            state_dim,
+            action_dim,
+            low,
+            high,
+            discount=cfg.discount,
+            tau=cfg.tau,
+            actor_lr=cfg.actor_lr,
+            critic_lr=cfg.critic_lr,
+            critic_weight_decay=cfg.critic_weight_decay,
+        )
+    raise ValueError(f"agent {cfg.agent!r} is not available")
+
+
+def _new_run_dir(cfg: TrainConfig, run_dir: str | os.PathLike[str] | None) -> Path:
+    if run_dir is not None:
+        path = Path(run_dir)
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+    name = cfg.run_name or f"{cfg.env}__{cfg.memory}__{cfg.seed}__{int(time.time())}"
+    base = Path(cfg.runs_dir)
+    base.mkdir(parents=True, exist_ok=True)
+    for i in range(1000):  # two runs started in the same second: -1, -2, ...
+        path = base / (name if i == 0 else f"{name}-{i}")
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            if cfg.run_name is not None and not any(path.iterdir()):
+                return path  # an empty folder named on purpose
+    raise ValueError(f"cannot create a run folder for {name!r} in {str(base)!r}")
+
+
+def _versions() -> dict[str, str]:
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for pkg in ("mapreplay", "numpy", "torch", "gymnasium", "mujoco", "tyro", "tqdm"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def _write_json(path: Path, data: Any) -> None:
+    """Atomically: a temporary file in the same folder, then a rename."""
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=2)
+            fh.write("\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def _bitgen_state(gen: np.random.Generator) -> dict[str, Any]:
+    return dict(gen.bit_generator.state)
+
+
+def _generator_from(state: dict[str, Any]) -> np.random.Generator:
+    bit_gen = getattr(np.random, state["bit_generator"])()
+    bit_gen.state = state
+    return np.random.Generator(bit_gen)
+
+
+class _Timer:
+    """Cumulative seconds per named part of the loop."""
+
+    def __init__(self, totals: dict[str, float] | None = None):
+        self.totals = dict.fromkeys(TIME_KEYS, 0.0) | (totals or {})
+
+    @contextlib.contextmanager
+    def __call__(self, key: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.totals[key] += time.perf_counter() - t0
+
+
+class _StopFlag:
+    """First Ctrl-C: finish the current step, checkpoint, stop. Second: stop at once."""
+
+    def __init__(self) -> None:
+        self.set = False
+        self._old: Any = None
+
+    def __enter__(self) -> _StopFlag:
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.set:
+            raise KeyboardInterrupt
+        self.set = True
+        print("\nmapreplay: Ctrl-C: saving a checkpoint (Ctrl-C again to stop at once)",
+              file=sys.stderr, flush=True)
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
+class _Run:
+    def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool):
+        self.cfg, self.run_dir, self.resume = cfg, run_dir, resume
+
+    # -------------------------------------------------------------------------------- set-up
+
+    def _setup(self) -> None:
+        import gymnasium as gym
+        import torch
+
+        cfg = self.cfg
+        torch.set_num_threads(cfg.torch_threads)
+        torch.manual_seed(cfg.seed)
+        np.random.seed(cfg.seed)  # noqa: NPY002 (for library code that still draws from it)
+        self.env = gym.make(cfg.env)
+        self.eval_env = gym.make(cfg.env)
+        self.state_dim, self.action_dim = check_spaces(
+            cfg.env, self.env.observation_space, self.env.action_space
+        )
+        space: Any = self.env.action_space
+        self.low, self.high = space.low, space.high
+        self.act_dtype = space.dtype
+        self.noise_std = cfg.expl_noise * (self.high - self.low) / 2  # = expl_noise * max_action
+        self.env.action_space.seed(cfg.seed)
+        self.agent = make_agent(cfg, self.state_dim, self.action_dim, self.low, self.high)
+        self.memory = make_memory(cfg, self.state_dim, self.action_dim)
+        self.noise_rng = np.random.default_rng([cfg.seed, 1])  # exploration noise only
+
+        # loop position and the current episode
+        self.t = 0
+        self.episode_num = 0
+        self.episode_timesteps = 0
+        self.episode_return = 0.0
+        self.episode_start: dict[str, Any] = {"seed": cfg.seed}
+        self.episode_actions: list[np.ndarray] = []
+        self.rows: list[dict[str, float]] = []
+        self.wall_before = 0.0  # seconds spent in earlier sessions of this run
+        self.timer = _Timer()
+        self.last_eval = math.nan
+
+    def _fresh_start(self) -> None:
+        self.state, _ = self.env.reset(seed=self.cfg.seed)
+        cfg = self.cfg
+        config = {
+            "config": cfg.to_dict(),
+            "mapreplay_version": _versions()["mapreplay"],
+            "versions": _versions(),
+            "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
+            "fused_adam": bool(getattr(self.agent, "fused", False)),
+            "torch_threads": cfg.torch_threads,
+            "started": datetime.now(UTC).isoformat(timespec="seconds"),
+            "command": sys.argv,
+            "metrics_columns": list(CSV_COLUMNS),
+            "wall_clock_columns": list(WALL_CLOCK_COLUMNS),
+        }
+        _write_json(self.run_dir / CONFIG_FILE, config)
+        self._write_metrics()
+        self._write_state("running", None)
+
+    # ------------------------------------------------------------------------------ the loop
+
+    def run(self) -> Path:
+        self._setup()
+        try:
+            if self.resume:
+                status = self._read_state()
+                if status.get("status") == "finished":
+                    return self.run_dir
+                ckpt = status.get("checkpoint")
+                if ckpt:
+                    self._load_checkpoint(self.run_dir / ckpt)
+                else:  # crashed before its first checkpoint: start again
+                    self._fresh_start()
+            else:
+                self._fresh_start()
+            self._loop()
+        finally:
+            self.env.close()
+            self.eval_env.close()
+        return self.run_dir
+
+    def _loop(self) -> None:
+        from tqdm import tqdm
+
+        cfg, env, agent, memory, timer = self.cfg, self.env, self.agent, self.memory, self.timer
+        session_start = time.perf_counter()
+        self.wall = lambda: self.wall_before + time.perf_counter() - session_start
+        if not self.rows:  # evaluation at step 0 (Algorithm 1 / Fujimoto's main.py)
+            self._evaluate()
+        bar = tqdm(
+            total=cfg.max_timesteps,
+            initial=self.t,
+            desc=f"{cfg.env} {cfg.memory}",
+            unit="step",
+            disable=not cfg.progress,
+            dynamic_ncols=True,
+            mininterval=0.5,
+        )
+        self._postfix(bar)
+        with _StopFlag() as stop, bar:
+            while self.t < cfg.max_timesteps:
+                t = self.t
+                # Algorithm 1 lines 3-7: random actions for the start steps, then the policy
+                # with Gaussian noise (std expl_noise * max_action), clipped to the bounds
+                if t < cfg.start_timesteps:
+                    action = env.action_space.sample()
+                else:
+                    with timer("act_s"):
+                        action = agent.select_action(self.state)
+                    noise = self.noise_rng.normal(0.0, self.noise_std)
+                    action = np.clip(action + noise, self.low, self.high)
+                action = np.asarray(action, dtype=self.act_dtype)
+                with timer("env_s"):  # line 8
+                    next_state, reward, terminated, truncated, _ = env.step(action)
+                self.episode_actions.append(action)
+                # line 9: the memory's done is `terminated`; a time-limit truncation only ends
+                # the episode (the notes, "Episode boundaries"; SB3 buffers.py on timeouts)
+                with timer("mem_add_s"):
+                    memory.add(self.state, action, next_state, float(reward), float(terminated))
+                if t >= cfg.start_timesteps:  # lines 10-13: one gradient step per env step
+                    with timer("mem_sample_s"):
+                        batch = memory.sample(cfg.batch_size)
+                    with timer("update_s"):
+                        agent.update(batch)
+                self.state = next_state  # line 14
+                self.episode_timesteps += 1
+                self.episode_return += float(reward)
+                if terminated or truncated:  # lines 15-17; the memory sees the new episode's
+                    self._new_episode()  # first state in its next add() and starts a new chain
+                self.t = t + 1
+                bar.update(1)
+                if self.t % cfg.eval_freq == 0 or self.t == cfg.max_timesteps:
+                    self._evaluate()
+                    self._postfix(bar)
+                elif self.t % 1000 == 0:
+                    self._postfix(bar)
+                every = cfg.checkpoint_every
+                if every and self.t % every == 0 and self.t < cfg.max_timesteps:
+                    self._checkpoint()
+                if stop.set:
+                    self._checkpoint(status="interrupted")
+                    raise TrainingInterrupted(self.run_dir, self.t)
+        self._finish()
+
+    def _new_episode(self) -> None:
+        with self.timer("env_s"):
+            self.episode_start = {"rng": _bitgen_state(self.env.unwrapped.np_random)}
+            self.state, _ = self.env.reset()
+        self.episode_actions = []
+        self.episode_num += 1
+        self.episode_timesteps = 0
+        self.episode_return = 0.0
+
+    def _postfix(self, bar: Any) -> None:
+        bar.set_postfix(eval=f"{self.last_eval:.1f}", memory=len(self.memory), refresh=False)
+
+    # --------------------------------------------------------------------------- evaluation
+
+    def _evaluate(self) -> None:
+        """``eval_episodes`` noise-free episodes on the evaluation environment, reseeded with
+        ``seed + 100`` every time (as Fujimoto's eval_policy makes a fresh one), so every
+        evaluation sees the same start states."""
+        cfg, env = self.cfg, self.eval_env
+        returns = []
+        with self.timer("eval_s"):
+            for ep in range(cfg.eval_episodes):
+                state, _ = env.reset(seed=cfg.seed + 100 if ep == 0 else None)
+                total, done = 0.0, False
+                while not done:
+                    action = np.clip(self.agent.select_action(state), self.low, self.high)
+                    action = action.astype(self.act_dtype)
+                    state, reward, terminated, truncated, _ = env.step(action)
+                    total += float(reward)
+                    done = terminated or truncated
+                returns.append(total)
+        mean = float(np.mean(returns)) if returns else math.nan
+        std = float(np.std(returns)) if returns else math.nan
+        wall = self.wall()
+        prev = self.rows[-1] if self.rows else None
+        dt = wall - prev["wall_s"] if prev else 0.0
+        rate = (self.t - prev["timestep"]) / dt if prev and dt > 0 else 0.0
+        row = {
+            "timestep": self.t,
+            "eval_return_mean": mean,
+            "eval_return_std": std,
+            "memory_size": len(self.memory),
+            "memory_bytes": int(self.memory.nbytes),
+            "wall_s": round(wall, 3),
+            "steps_per_s": round(rate, 2),
+        } | {k: round(v, 3) for k, v in self.timer.totals.items()}
+        self.rows.append(row)
+        self.last_eval = mean
+        with open(self.run_dir / METRICS_FILE, "a", newline="") as fh:
+            csv.writer(fh).writerow([_fmt(row[c]) for c in CSV_COLUMNS])
+
+    def _write_metrics(self) -> None:
+        path = self.run_dir / METRICS_FILE
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(CSV_COLUMNS)
+            for row in self.rows:
+                writer.writerow([_fmt(row[c]) for c in CSV_COLUMNS])
+        os.replace(tmp, path)
+
+    # --------------------------------------------------------------------------- checkpoints
+
+    def _read_state(self) -> dict[str, Any]:
+        path = self.run_dir / STATE_FILE
+        if not path.exists():
+            return {}
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{str(path)!r} is damaged ({exc})") from exc
+        return data if isinstance(data, dict) else {}
+
+    def _write_state(self, status: str, checkpoint: str | None) -> None:
+        _write_json(
+            self.run_dir / STATE_FILE,
+            {"status": status, "checkpoint": checkpoint, "timestep": self.t},
+        )
+
+    def _checkpoint(self, status: str = "running") -> None:
+        """Write a complete checkpoint folder, then point ``state.json`` at it (the atomic
+        step), then delete the previous one: a crash at any moment leaves one good checkpoint."""
+        import torch
+
+        name = f"checkpoint-{self.t:09d}"
+        final = self.run_dir / name
+        tmp = self.run_dir / f".{name}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        torch.save(
+            {"agent": self.agent.state_dict(), "torch_rng": torch.get_rng_state()},
+            tmp / "agent.pt",
+        )
+        self.memory.save(tmp / "memory.npz")
+        np.savez(
+            tmp / "episode.npz",
+            state=np.asarray(self.state),
+            actions=np.asarray(self.episode_actions, self.act_dtype).reshape(-1, self.action_dim),
+        )
+        np_global = np.random.get_state(legacy=False)  # noqa: NPY002
+        loop = {
+            "timestep": self.t,
+            "episode_num": self.episode_num,
+            "episode_timesteps": self.episode_timesteps,
+            "episode_return": self.episode_return,
+            "episode_start": self.episode_start,
+            "action_space_rng": _bitgen_state(self.env.action_space.np_random),
+            "noise_rng": _bitgen_state(self.noise_rng),
+            "numpy_global_rng": np_global,
+            "rows": self.rows,
+            "timer": self.timer.totals,
+            "wall_s": self.wall(),
+            "last_eval": self.last_eval,
+        }
+        (tmp / "loop.json").write_text(json.dumps(loop, default=_json_default))
+        for f in tmp.iterdir():
+            with open(f, "rb") as fh:
+                os.fsync(fh.fileno())
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+        old = self._read_state().get("checkpoint")
+        self._write_state(status, name)
+        if old and old != name:
+            shutil.rmtree(self.run_dir / old, ignore_errors=True)
+
+    def _load_checkpoint(self, path: Path) -> None:
+        import torch
+
+        try:
+            loop = json.loads((path / "loop.json").read_text())
+            saved = torch.load(path / "agent.pt", weights_only=True)
+            with np.load(path / "episode.npz") as ep:
+                state, actions = ep["state"], ep["actions"]
+        except (OSError, json.JSONDecodeError, KeyError, RuntimeError, ValueError) as exc:
+            raise ValueError(f"{str(path)!r} is not a complete checkpoint ({exc})") from exc
+        self.agent.load_state_dict(saved["agent"])
+        torch.set_rng_state(saved["torch_rng"])
+        self.memory = type(self.memory).load(path / "memory.npz")
+
+        # the training environment: the episode's reset, then its actions again
+        start = loop["episode_start"]
+        if "seed" in start:
+            obs, _ = self.env.reset(seed=start["seed"])
+        else:
+            self.env.reset(seed=self.cfg.seed)  # any seed: the generator is replaced next
+            self.env.unwrapped.np_random = _generator_from(start["rng"])
+            obs, _ = self.env.reset()
+        for action in actions:
+            obs, *_ = self.env.step(action)
+        if not np.array_equal(np.asarray(obs), state):
+            raise ValueError(
+                f"{str(path)!r}: replaying the episode did not reproduce the saved state "
+                f"({self.cfg.env} is not deterministic here)"
+            )
+        self.state = obs
+        self.episode_actions = list(actions)
+        self.env.action_space.np_random.bit_generator.state = loop["action_space_rng"]
+        self.noise_rng = _generator_from(loop["noise_rng"])
+        np.random.set_state(loop["numpy_global_rng"])  # noqa: NPY002
+        self.t = int(loop["timestep"])
+        self.episode_num = int(loop["episode_num"])
+        self.episode_timesteps = int(loop["episode_timesteps"])
+        self.episode_return = float(loop["episode_return"])
+        self.episode_start = start
+        self.rows = loop["rows"]
+        self.timer = _Timer(loop["timer"])
+        self.wall_before = float(loop["wall_s"])
+        self.last_eval = float(loop["last_eval"])
+        self._write_metrics()  # drop rows written after the checkpoint; they come again
+        self._write_state("running", path.name)
+
+    # ------------------------------------------------------------------------------- the end
+
+    def _finish(self) -> None:
+        import torch
+
+        torch.save(self.agent.state_dict(), self.run_dir / "agent.pt")
+        self.memory.save(self.run_dir / "memory.npz")
+        returns = [r["eval_return_mean"] for r in self.rows]
+        last = self.rows[-1]
+        summary = {
+            "env": self.cfg.env,
+            "memory": self.cfg.memory,
+            "seed": self.cfg.seed,
+            "timesteps": self.t,
+            "episodes": self.episode_num,
+            "final_return": last["eval_return_mean"],
+            "mean_return": float(np.mean(returns)),
+            "memory_size": last["memory_size"],
+            "memory_bytes": last["memory_bytes"],
+            "wall_s": last["wall_s"],
+            "time_split_s": {k: last[k] for k in TIME_KEYS},
+        }
+        _write_json(self.run_dir / SUMMARY_FILE, summary)
+        old = self._read_state().get("checkpoint")
+        self._write_state("finished", None)
+        if old:
+            shutil.rmtree(self.run_dir / old, ignore_errors=True)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot store {type(obj).__name__} in a checkpoint")
+
+
+__all__ = [
+    "CSV_COLUMNS",
+    "METRIC_COLUMNS",
+    "WALL_CLOCK_COLUMNS",
+    "TrainConfig",
+    "TrainingInterrupted",
+    "load_config",
+    "read_metrics",
+    "resume",
+    "train",
+]
