@@ -22,7 +22,7 @@ CONFIG_DEFAULTS: dict[str, Any] = {
     "activation_threshold": 0.95,
     "habituation_threshold": 0.8,
     "capacity": 1_000_000,
-    "sampling": "node",
+    "sampling": "uniform-node",
     "agent": "ddpg",
     "runs_dir": "runs",
     "run_name": None,
@@ -45,13 +45,18 @@ def make_run(
     bytes_per_item: int = 40,
     timesteps: Sequence[int] | None = None,
     meta: dict[str, Any] | None = None,
+    finished: bool | None = None,
+    flat: bool = False,
     **config: Any,
 ) -> Path:
-    """A run folder at ``run_dir`` whose ``metrics.csv`` has one row per entry of ``returns``
-    (``sizes``: the memory size column)."""
+    """A run folder at ``run_dir`` as ``train`` writes it (``flat``: a ``config.json`` without the
+    ``"config"`` level and no ``state.json``), whose ``metrics.csv`` has one row per entry of
+    ``returns`` (``sizes``: the memory size column)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     cfg = {**CONFIG_DEFAULTS, **config}
-    (run_dir / "config.json").write_text(json.dumps(cfg, indent=2))
+    versions = cfg.pop("versions")
+    data = {**cfg, "versions": versions} if flat else {"config": cfg, "versions": versions}
+    (run_dir / "config.json").write_text(json.dumps(data, indent=2))
     if timesteps is None:
         step = cfg["max_timesteps"] // max(1, len(returns) - 1)
         timesteps = [i * step for i in range(len(returns))]
@@ -60,6 +65,11 @@ def make_run(
         w.writerow(METRIC_COLUMNS)
         for t, r, m, s in zip(timesteps, returns, sizes, wall_s, strict=True):
             w.writerow([t, r, 1.0, m, m * bytes_per_item, s, t / s if s else 0.0])
+    if finished is None:  # as train writes it: finished once the last step is logged
+        finished = timesteps[-1] >= cfg["max_timesteps"]
+    if not flat:
+        status = "finished" if finished else "interrupted"
+        (run_dir / "state.json").write_text(json.dumps({"status": status}))
     if meta is not None:
         (run_dir / "sweep.json").write_text(json.dumps(meta))
     return run_dir

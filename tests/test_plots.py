@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from mapreplay import plots
-from mapreplay.results import is_complete, setting_of
+from mapreplay.results import is_complete, load_run, setting_of
 from run_fixtures import at_run, fifo_run, ht_run, make_run
 
 matplotlib.use("Agg")
@@ -174,7 +174,10 @@ def test_settings_that_differ_elsewhere_are_not_merged(tmp_path: Path) -> None:
     at_run(tmp_path / "b", 0.9, sampling="edge", **kw)
     plots.make_report(tmp_path, tmp_path / "out")
     s = pd.read_csv(tmp_path / "out" / "summary.csv")
-    assert sorted(s["setting"]) == ["a_T = 0.9 [sampling=edge]", "a_T = 0.9 [sampling=node]"]
+    assert sorted(s["setting"]) == [
+        "a_T = 0.9 [sampling=edge]",
+        "a_T = 0.9 [sampling=uniform-node]",
+    ]
     assert math.isnan(s["memory_pct_of_baseline"][0])  # no baseline: no ratio
 
 
@@ -191,10 +194,14 @@ def test_setting_labels() -> None:
 
 
 def test_completion(tmp_path: Path) -> None:
-    run = make_run(tmp_path / "r", returns=[1, 2], sizes=[1, 2], wall_s=[0, 1], timesteps=[0, 50])
-    assert not is_complete(run)
-    (run / "DONE").touch()
-    assert is_complete(run)
+    kw = {"returns": [1, 2], "sizes": [1, 2], "wall_s": [0, 1]}
+    assert is_complete(make_run(tmp_path / "a", **kw))  # state.json: finished
+    assert not is_complete(make_run(tmp_path / "b", timesteps=[0, 50], **kw))
+    assert not is_complete(make_run(tmp_path / "c", finished=False, **kw))  # crashed at the end
+    # a folder not written by train: finished when its metrics reach max_timesteps
+    assert is_complete(make_run(tmp_path / "d", flat=True, **kw))
+    assert not is_complete(make_run(tmp_path / "e", flat=True, timesteps=[0, 50], **kw))
+    assert load_run(tmp_path / "d").config["max_timesteps"] == 100
 
 
 def test_empty_dir_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

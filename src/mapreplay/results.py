@@ -1,9 +1,11 @@
 """Reading run folders: what ``sweep`` needs to skip finished trials, and ``plot`` to group them.
 
 A run folder (written by :func:`mapreplay.train.train`) holds ``config.json`` (every
-:class:`~mapreplay.config.TrainConfig` setting) and ``metrics.csv`` (one row per evaluation:
-``timestep, eval_return_mean, eval_return_std, memory_size, memory_bytes, wall_s, steps_per_s``).
-A run started by ``mapreplay sweep`` also holds ``sweep.json``: the sweep and setting it belongs to.
+:class:`~mapreplay.config.TrainConfig` setting under ``"config"``, with versions beside it),
+``metrics.csv`` (one row per evaluation: ``timestep, eval_return_mean, eval_return_std,
+memory_size, memory_bytes, wall_s, steps_per_s``, then more) and ``state.json`` (``running`` /
+``interrupted`` / ``finished``). A run started by ``mapreplay sweep`` also holds ``sweep.json``:
+the sweep and setting it belongs to.
 """
 
 from __future__ import annotations
@@ -20,9 +22,7 @@ from typing import Any
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
 SWEEP_META_FILE = "sweep.json"
-# Files a finished run may carry to say so. None is required: without one a run is finished when
-# its metrics reach ``max_timesteps`` (see :func:`is_complete`).
-DONE_MARKERS = ("DONE", "done", "done.json", "COMPLETE", "finished.json")
+STATE_FILE = "state.json"
 
 # A FIFO whose capacity is at least the run's length never drops a row: the paper's baseline
 # (capacity 1,000,000 against 100,000 steps, Section 5.1).
@@ -46,6 +46,13 @@ def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+def run_config(data: dict[str, Any]) -> dict[str, Any]:
+    """The TrainConfig settings in a ``config.json``: its ``"config"`` entry (what ``train``
+    writes), or the whole object for a flat file."""
+    inner = data.get("config")
+    return inner if isinstance(inner, dict) else data
+
+
 def last_timestep(run_dir: Path) -> int | None:
     """The timestep of the last row of ``metrics.csv``, or None when there is no row yet."""
     path = run_dir / METRICS_FILE
@@ -60,15 +67,21 @@ def last_timestep(run_dir: Path) -> int | None:
 
 
 def is_complete(run_dir: str | os.PathLike[str], max_timesteps: int | None = None) -> bool:
-    """Whether the run in ``run_dir`` has finished: it carries a done marker, or its metrics have
-    reached ``max_timesteps`` (read from ``config.json`` when not given)."""
+    """Whether the run in ``run_dir`` has finished: its ``state.json`` says ``finished`` (what
+    ``train`` writes once the agent and memory are saved). A folder without ``state.json`` (not
+    written by ``train``) is finished when its metrics reach ``max_timesteps`` (read from
+    ``config.json`` when not given)."""
     run_dir = Path(run_dir)
     if not (run_dir / CONFIG_FILE).is_file():
         return False
-    if any((run_dir / m).exists() for m in DONE_MARKERS):
-        return True
+    state_path = run_dir / STATE_FILE
+    if state_path.is_file():
+        try:
+            return read_json(state_path).get("status") == "finished"
+        except ValueError:  # damaged or half-written: not finished
+            return False
     if max_timesteps is None:
-        max_timesteps = int(read_json(run_dir / CONFIG_FILE)["max_timesteps"])
+        max_timesteps = int(run_config(read_json(run_dir / CONFIG_FILE))["max_timesteps"])
     last = last_timestep(run_dir)
     return last is not None and last >= max_timesteps
 
@@ -181,7 +194,7 @@ class Run:
 
 def load_run(run_dir: str | os.PathLike[str]) -> Run:
     run_dir = Path(run_dir)
-    config = read_json(run_dir / CONFIG_FILE)
+    config = run_config(read_json(run_dir / CONFIG_FILE))
     rows = []
     with open(run_dir / METRICS_FILE, newline="") as f:
         for row in csv.DictReader(f):
