@@ -26,6 +26,7 @@ GWR_KEYS = (
     "eps_n",
     "remove_isolated_nodes",
     "sampling",
+    "strict_habituation",
 )
 
 # fields that only say how a run is shown or stored, not what it computes
@@ -96,8 +97,10 @@ class TrainConfig:
     """Learning rate of the BMU's neighbours."""
     remove_isolated_nodes: bool = False
     """Remove nodes left without neighbourhood edges (Algorithm 2 l. 14; off as published)."""
-    sampling: str = "uniform-node"
-    """GWR-R sampling: uniform-node (paper text) or the memory's other named option."""
+    sampling: Literal["uniform-node", "edge-count"] = "uniform-node"
+    """GWR-R sampling: uniform-node (paper text) or edge-count (authors' code)."""
+    strict_habituation: bool = False
+    """Insert only when h_b < h_T (the paper's text) instead of <= (Algorithm 2)."""
 
     # --- FIFO ------------------------------------------------------------------------------
     capacity: int = 1_000_000
@@ -157,21 +160,10 @@ class TrainConfig:
         for name in ("actor_lr", "critic_lr"):
             _in_range(name, getattr(self, name), 0.0, math.inf, low_open=True)
         _in_range("critic_weight_decay", self.critic_weight_decay, 0.0, math.inf)
-        # the paper's ranges; GWRReplay checks its own once more (one source of truth there)
-        _in_range("activation_threshold", self.activation_threshold, 0.0, 1.0, low_open=True)
-        _in_range("habituation_threshold", self.habituation_threshold, 0.0, 1.0, low_open=True)
-        for name in ("tau_b", "tau_n", "eps_b", "eps_n"):
-            _in_range(name, getattr(self, name), 0.0, 1.0, low_open=True)
-        for name in ("phi", "beta"):
-            _in_range(name, getattr(self, name), 0.0, 1.0)
-        _in_range("kappa", self.kappa, 1.0, math.inf, low_open=True)
-        _nonneg_int("context_depth", self.context_depth)
-        _positive_int("max_edge_age", self.max_edge_age)
+        _check_gwr(self)  # GWRReplay judges its own keywords: one source of truth
         run_name = self.run_name
         if run_name is not None and (not run_name or "/" in run_name or run_name in (".", "..")):
             raise ValueError(f"run_name must be a plain folder name; got {self.run_name!r}")
-        if self.memory == "gwr":
-            _check_gwr(self)
         if check_env:
             env_spaces(self.env)
         return self
@@ -197,7 +189,8 @@ def _in_range(name: str, value: Any, low: float, high: float, low_open: bool = F
 
 
 def _check_gwr(cfg: TrainConfig) -> None:
-    """Let GWRReplay judge its own keywords (a 1-d map costs nothing to build)."""
+    """Let GWRReplay judge its own keywords (a 1-d map costs nothing to build); checked for
+    ``--memory fifo`` too, so a typo in a sweep is caught whichever memory it runs."""
     from mapreplay.memory import GWRReplay
 
     try:

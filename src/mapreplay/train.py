@@ -370,8 +370,8 @@ class _Run:
                 self.state = next_state  # line 14
                 self.episode_timesteps += 1
                 self.episode_return += float(reward)
-                if terminated or truncated:  # lines 15-17; the memory sees the new episode's
-                    self._new_episode()  # first state in its next add() and starts a new chain
+                if terminated or truncated:  # lines 15-17; the memory inputs the new episode's
+                    self._new_episode()  # first state, unlinked, in its next add()
                 self.t = t + 1
                 bar.update(1)
                 if self.t % cfg.eval_freq == 0 or self.t == cfg.max_timesteps:
@@ -388,6 +388,10 @@ class _Run:
         self._finish()
 
     def _new_episode(self) -> None:
+        end_chain = getattr(self.memory, "end_chain", None)
+        if end_chain is not None:  # GWR-R: say so rather than rely on its state comparison
+            with self.timer("mem_add_s"):
+                end_chain()
         with self.timer("env_s"):
             self.episode_start = {"rng": _bitgen_state(self.env.unwrapped.np_random)}
             self.state, _ = self.env.reset()
