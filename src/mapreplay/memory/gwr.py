@@ -332,7 +332,7 @@ class GWRReplay:
         n = self.n
         if n < self._brute_below:
             return _top2(self._dist(x, C, slice(0, n)), None)
-        q = np.dot(np.float32(-2.0) * x, self._wT[:, :n])  # -2 x.w_j, the (d, N) layout is fastest
+        q = (np.float32(-2.0) * x) @ self._wT[:, :n]  # -2 x.w_j; matmul takes the strided view as is
         q += self._sqn[:n]
         j0 = int(q.argmin())
         q0 = q[j0]

@@ -1,0 +1,456 @@
+"""GWR-R: exact values on tiny hand-made streams, sampling statistics, persistence, invariants."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mapreplay import GWRReplay
+from mapreplay.memory.gwr import _top2
+
+F32 = np.float32
+
+
+def place(mem: GWRReplay, *positions: list[float]) -> None:
+    """Put the two initial nodes where a test wants them (they start at random positions)."""
+    for j, p in enumerate(positions):
+        mem._P[j, 0] = p
+    mem._refresh_sqn(np.arange(len(positions)))
+
+
+def edges(mem: GWRReplay) -> dict[tuple[int, int], int]:
+    """Temporal edges as {(i, j): count}."""
+    T = mem.temporal
+    out = {}
+    for i in range(len(mem)):
+        sl = T.slots(i)
+        for j, c in zip(T.nbr[sl].tolist(), T.data["count"][sl].tolist()):
+            out[(i, j)] = c
+    return out
+
+
+def node_of(mem: GWRReplay, x) -> int:
+    hits = np.flatnonzero((mem.positions == np.asarray(x, F32)).all(axis=1))
+    assert len(hits) == 1, f"{x} is not exactly one node"
+    return int(hits[0])
+
+
+def check_invariants(mem: GWRReplay) -> None:
+    n = len(mem)
+    T, nb = mem.temporal, mem.neighbours
+    assert n >= 2 and mem._P.shape[0] >= n and mem._wT.shape[1] >= n
+    np.testing.assert_array_equal(mem._wT[:, :n], mem.positions.T)
+    # temporal edges: live endpoints, counts add up to the linked transitions
+    slots, _ = T.live_slots()
+    src = T.sources()
+    assert (src < n).all() and (T.nbr[slots] >= 0).all() and (T.nbr[slots] < n).all()
+    assert (T.deg[n:] == 0).all()
+    counts = T.data["count"][slots]
+    assert (counts >= 1).all()
+    np.testing.assert_array_equal(np.bincount(src, counts, minlength=n)[:n], mem._out_total[:n])
+    assert int(counts.sum()) == mem.num_transitions
+    assert len(set(zip(src.tolist(), T.nbr[slots].tolist()))) == len(slots)  # no duplicate edge
+    # sampling indexes
+    assert sorted(mem._src_list[: mem._n_src].tolist()) == np.flatnonzero(mem._out_total[:n]).tolist()
+    for pos, j in enumerate(mem._src_list[: mem._n_src].tolist()):
+        assert mem._src_pos[j] == pos
+    if mem.params["sampling"] == "edge-count":
+        np.testing.assert_array_equal(
+            np.bincount(mem._trans_src[: mem.num_transitions], minlength=n)[:n], mem._out_total[:n])
+    # neighbourhood edges: symmetric, live, one id per edge
+    g = nb.graph
+    nslots, _ = g.live_slots()
+    nsrc = g.sources()
+    pairs = set(zip(nsrc.tolist(), g.nbr[nslots].tolist()))
+    assert all((j, i) in pairs for i, j in pairs)
+    assert all(i < n and j < n and i != j for i, j in pairs)
+    assert len(pairs) == 2 * nb.count == g.live
+    eids = g.data["eid"][nslots]
+    assert len(np.unique(eids)) == nb.count
+    assert (mem._h[:n] > 0).all() and (mem._h[:n] <= 1).all()
+
+
+# ---------------------------------------------------------------------------------------------
+# insertion vs update
+
+
+def test_update_when_activation_above_threshold():
+    mem = GWRReplay(2, 1, activation_threshold=0.5, habituation_threshold=1.0, context_depth=0, eps_n=0.0)
+    place(mem, [0, 0], [10, 0])
+    mem.add([0, 0], [1.0], [0.6, 0], 0.0, False)  # exp(-0.6) = 0.549 > 0.5: node 0 learns
+    assert len(mem) == 2
+    # first input x = w_0: update; h_0 1 -> 0.7. second: w_0 += 0.1 * 0.7 * (0.6 - 0)
+    np.testing.assert_allclose(mem.positions[0], [0.042, 0], rtol=1e-6)
+    assert edges(mem) == {(0, 0): 1}  # a self-loop is a real transition
+
+
+def test_insert_when_activation_below_threshold():
+    mem = GWRReplay(2, 1, activation_threshold=0.5, habituation_threshold=1.0, context_depth=0)
+    place(mem, [0, 0], [10, 0])
+    mem.add([0, 0], [1.0], [0.8, 0], 0.0, False)  # exp(-0.8) = 0.449 < 0.5, h_0 = 0.7 <= 1: insert
+    assert len(mem) == 3
+    np.testing.assert_array_equal(mem.positions[2], F32([0.8, 0]))  # exactly at x, not halfway
+    assert mem._h[2] == 1.0
+    assert edges(mem) == {(0, 2): 1}
+    assert set(mem.neighbours.neighbours(2).tolist()) == {0, 1}  # r-b and r-s
+    assert mem.neighbours.neighbours(0).tolist() == [2]  # b-s dropped
+
+
+def test_habituation_blocks_insertion_until_it_falls():
+    # h_T = 0.8: a fresh BMU (h = 1) learns even from a far input; once h <= 0.8 it inserts
+    mem = GWRReplay(2, 1, activation_threshold=0.5, habituation_threshold=0.8, context_depth=0, eps_b=0.0,
+                    eps_n=0.0)
+    place(mem, [0, 0], [10, 0])
+    mem.add([1, 0], [0.0], [0, 1], 0.0, False)  # both far (a = 0.37); h_0 = 1 > 0.8: update, h_0 = 0.7
+    assert mem._h[0] == pytest.approx(0.7, rel=1e-6)
+    # second input: BMU 0 again, a < a_T and h_0 = 0.7 <= 0.8: insert, linked from node 0
+    assert len(mem) == 3 and np.array_equal(mem.positions[2], F32([0, 1]))
+    assert edges(mem) == {(0, 2): 1}
+
+
+@pytest.mark.parametrize("strict, nodes", [(False, 4), (True, 3)])
+def test_habituation_comparison(strict, nodes):
+    # h_T = 1 with fresh nodes (h = 1): Algorithm 2's `h_b <= h_T` inserts both inputs; the text's
+    # `<` makes the fresh BMU learn the first one instead (h 1 -> 0.7) and only then insert
+    mem = GWRReplay(2, 1, activation_threshold=0.5, habituation_threshold=1.0, context_depth=0,
+                    strict_habituation=strict)
+    place(mem, [0, 0], [10, 0])
+    mem.add([3, 0], [0.0], [5, 0], 0.0, False)
+    assert len(mem) == nodes
+
+
+def test_habituation_sequence():
+    mem = GWRReplay(2, 1, activation_threshold=0.1, context_depth=0, eps_n=0.0)
+    place(mem, [0, 0], [10, 0])
+    seen = []
+    for _ in range(60):
+        mem.add([0, 0], [0.0], [0, 0], 0.0, False)
+        seen.append(float(mem._h[0]))
+    # h <- h + tau_B * kappa * (1 - h) - tau_B, from 1: 0.7, 0.4945, 0.35373...
+    expect, h = [], 1.0
+    for _ in range(120):
+        h = h + 0.3 * 1.05 * (1 - h) - 0.3
+        expect.append(h)
+    # the first add inputs state and next_state; later ones only next_state (the chain goes on)
+    assert [round(v, 5) for v in expect[:3]] == [0.7, 0.4945, 0.35373]
+    np.testing.assert_allclose(seen, expect[1:61], rtol=1e-5)
+    assert seen[-1] == pytest.approx(1 - 1 / 1.05, rel=1e-5)
+
+
+# ---------------------------------------------------------------------------------------------
+# temporal edges, done estimates (Eqs. 1-5)
+
+
+def test_repeated_edge_equations():
+    mem = GWRReplay(2, 2, activation_threshold=0.01, habituation_threshold=1.0, context_depth=0, eps_n=0.0,
+                    phi=0.7)
+    place(mem, [0, 0], [5, 0])
+    acts = [[1.0, -1.0], [0.0, 0.5], [-1.0, 1.0]]
+    rews = [1.0, 2.0, -4.0]
+    dones = [0, 1, 0]
+    for a, r, d in zip(acts, rews, dones):
+        mem.add([0, 0], a, [5, 0], r, d)  # each call starts a new chain: A unlinked, then A -> B
+    assert edges(mem) == {(0, 1): 3}  # Eq. 3
+    slot = mem.temporal.find(0, 1)
+    ta, tr = np.array(acts[0]), rews[0]  # T^A(1) = a_1, T^R(1) = r_1
+    for a, r in zip(acts[1:], rews[1:]):
+        ta = 0.7 * np.array(a) + 0.3 * ta  # Eq. 4
+        tr = 0.7 * r + 0.3 * tr  # Eq. 5
+    np.testing.assert_allclose(mem.temporal.data["action"][slot], ta, rtol=1e-6)
+    assert mem.temporal.data["reward"][slot] == pytest.approx(tr, rel=1e-6)
+    d = 0.0  # initial nodes start not done; Eq. 1 on every linked update of B
+    for x in dones:
+        d = 0.7 * x + 0.3 * d
+    assert mem._done[1] == pytest.approx(d, rel=1e-6)
+    assert mem._done[0] == 0.0  # unlinked (episode-start) inputs carry no done information
+    batch = mem.sample(4)
+    np.testing.assert_allclose(batch.actions, np.tile(ta, (4, 1)), rtol=1e-6)
+    np.testing.assert_allclose(batch.dones, np.full((4, 1), d), rtol=1e-6)
+
+
+def test_new_node_takes_done_flag():
+    mem = GWRReplay(2, 1, activation_threshold=1.0, habituation_threshold=1.0, context_depth=0)
+    mem.add([0.5, 3], [0.0], [0.5, 4], 1.0, True)  # Eq. 2: d_r = d_t
+    assert mem._done[node_of(mem, [0.5, 4])] == 1.0
+    assert mem._done[node_of(mem, [0.5, 3])] == 0.0
+
+
+def test_context_update():
+    beta = 0.7
+    mem = GWRReplay(2, 1, activation_threshold=1.0, habituation_threshold=1.0, context_depth=2, beta=beta)
+    x1, x2 = F32([3, 4]), F32([-6, 8])
+    mem.add(x1, [0.0], x2, 0.0, False)
+    r1, r2 = node_of(mem, x1), node_of(mem, x2)
+    C0 = np.zeros((2, 2))
+    # after x1 (a new node, c_r = C = 0): C_1 = beta * 0 + (1 - beta) * x1, C_2 = beta * 0 + (1-beta) * 0
+    C1 = np.array([(1 - beta) * x1, [0, 0]])
+    np.testing.assert_allclose(mem._P[r1, 1:], C0)
+    np.testing.assert_allclose(mem._P[r2, 1:], C1, rtol=1e-6)  # the second node stored C at its birth
+    C2 = np.array([beta * C1[0] + (1 - beta) * x2, beta * C1[1] + (1 - beta) * C1[0]])
+    np.testing.assert_allclose(mem._chains[0].context, C2, rtol=1e-6)
+
+
+def test_context_changes_the_distance():
+    # alpha_k = e^-k / sum: K = 4 gives .636, .234, .086, .032, .012
+    mem = GWRReplay(2, 1, context_depth=4)
+    np.testing.assert_allclose(mem.alpha, [0.6364, 0.2341, 0.0861, 0.0317, 0.0117], atol=1e-4)
+    assert GWRReplay(2, 1, context_depth=0).alpha.tolist() == [1.0]
+
+
+def test_episode_boundary_has_no_edge():
+    mem = GWRReplay(2, 1, activation_threshold=1.0, habituation_threshold=1.0, context_depth=0)
+    s = [[0.1, 0], [0.2, 0], [0.3, 0]]
+    t = [[5.1, 0], [5.2, 0]]
+    mem.add(s[0], [0.0], s[1], 0.0, False)
+    mem.add(s[1], [0.0], s[2], 0.0, False)  # continues the chain: s[1] not input twice
+    mem.add(t[0], [0.0], t[1], 0.0, False)  # a new episode (a truncation, say): no s[2] -> t[0]
+    ids = [node_of(mem, p) for p in s + t]
+    assert len(mem) == 2 + 5
+    assert edges(mem) == {(ids[0], ids[1]): 1, (ids[1], ids[2]): 1, (ids[3], ids[4]): 1}
+
+
+def test_done_ends_the_chain_even_if_the_next_state_repeats():
+    mem = GWRReplay(2, 1, activation_threshold=1.0, habituation_threshold=1.0, context_depth=0, eps_n=0.0)
+    mem.add([0.1, 0], [0.0], [0.2, 0], 0.0, True)
+    mem.add([0.2, 0], [0.0], [0.3, 0], 0.0, False)
+    a, b, c = (node_of(mem, p) for p in ([0.1, 0], [0.2, 0], [0.3, 0]))
+    # the second call re-inputs [0.2, 0] unlinked (it matches node b exactly: an update, no edge),
+    # then links b -> c; there is no edge into b from that re-input
+    assert edges(mem) == {(a, b): 1, (b, c): 1}
+
+
+def test_end_chain_breaks_the_link():
+    mem = GWRReplay(2, 1, activation_threshold=1.0, habituation_threshold=1.0, context_depth=0)
+    mem.add([0.1, 0], [0.0], [0.2, 0], 0.0, False)
+    mem.end_chain()
+    mem.add([0.2, 0], [0.0], [0.3, 0], 0.0, False)
+    assert mem.num_transitions == 2 and len(mem) == 5  # [0.2, 0] re-input unlinked
+
+
+def test_chains_are_independent():
+    mem = GWRReplay(2, 1, activation_threshold=1.0, habituation_threshold=1.0, context_depth=0)
+    mem.add([0.1, 0], [0.0], [0.2, 0], 0.0, False, chain=0)
+    mem.add([5.1, 0], [0.0], [5.2, 0], 0.0, False, chain=1)
+    mem.add([0.2, 0], [0.0], [0.3, 0], 0.0, False, chain=0)  # continues chain 0
+    mem.add([5.2, 0], [0.0], [5.3, 0], 0.0, False, chain=1)
+    assert len(mem) == 2 + 6 and mem.num_transitions == 4 and mem.num_edges == 4
+
+
+# ---------------------------------------------------------------------------------------------
+# sampling
+
+
+def _two_sources(sampling: str) -> GWRReplay:
+    """A -> B three times, A -> C once, D -> E once."""
+    mem = GWRReplay(2, 1, activation_threshold=1.0, habituation_threshold=1.0, context_depth=0, eps_n=0.0,
+                    sampling=sampling, seed=3)
+    A, B, C, D, E = [0.5, 0.5], [1.5, 0.5], [0.5, 1.5], [3.0, 3.0], [4.0, 3.0]
+    for a, (s, s2) in enumerate([(A, B), (A, B), (A, B), (A, C), (D, E)]):
+        mem.add(s, [float(a)], s2, 0.0, False)
+    return mem
+
+
+@pytest.mark.parametrize("sampling, probs", [
+    ("uniform-node", {"AB": 0.5 * 3 / 4, "AC": 0.5 * 1 / 4, "DE": 0.5}),  # Section 4
+    ("edge-count", {"AB": 3 / 5, "AC": 1 / 5, "DE": 1 / 5}),  # authors' code
+])
+def test_sampling_frequencies(sampling, probs):
+    mem = _two_sources(sampling)
+    assert mem.num_edges == 3 and mem.num_transitions == 5
+    n = 30_000
+    b = mem.sample(n)
+    labels = np.where(b.states[:, 0] == 3.0, "DE", np.where(b.next_states[:, 0] == 1.5, "AB", "AC"))
+    observed = {k: int((labels == k).sum()) for k in probs}
+    chi2 = sum((observed[k] - n * p) ** 2 / (n * p) for k, p in probs.items())
+    assert chi2 < 13.82, (observed, chi2)  # chi-square, 2 degrees of freedom, p = 0.001
+
+
+def test_sampling_returns_edge_values():
+    mem = _two_sources("uniform-node")
+    b = mem.sample(2000)
+    de = b.states[:, 0] == 3.0
+    np.testing.assert_array_equal(b.next_states[de], np.tile(F32([4.0, 3.0]), (de.sum(), 1)))
+    np.testing.assert_array_equal(b.actions[de], np.full((de.sum(), 1), 4.0, F32))
+    ac = b.next_states[:, 1] == 1.5
+    np.testing.assert_array_equal(b.actions[ac], np.full((ac.sum(), 1), 3.0, F32))
+    for arr in b:
+        assert arr.dtype == np.float32
+    assert [a.shape for a in b] == [(2000, 2), (2000, 1), (2000, 2), (2000, 1), (2000, 1)]
+
+
+def _random_episodes(rng, d, a, episodes, length, scale=1.0):
+    for _ in range(episodes):
+        s = rng.normal(size=d).astype(F32)
+        for t in range(length):
+            s2 = (s + rng.normal(scale=scale, size=d)).astype(F32)
+            yield s, rng.uniform(-1, 1, a).astype(F32), s2, float(rng.normal()), t == length - 1 and rng.random() < 0.5
+            s = s2
+
+
+@pytest.mark.parametrize("sampling", ["uniform-node", "edge-count"])
+def test_no_compression_replays_exactly_what_was_added(sampling):
+    mem = GWRReplay(3, 2, activation_threshold=1.0, habituation_threshold=1.0, context_depth=0, sampling=sampling)
+    added = set()
+    for s, a, s2, r, d in _random_episodes(np.random.default_rng(1), 3, 2, 8, 25):
+        mem.add(s, a, s2, r, d)
+        added.add((*s.tolist(), *a.tolist(), *s2.tolist(), float(F32(r)), float(d)))
+    assert len(mem) == 2 + 8 * 26 and mem.num_transitions == 200
+    b = mem.sample(2000)
+    rows = np.hstack(b).tolist()
+    assert all(tuple(row) in added for row in rows)
+    assert len({tuple(r) for r in rows}) > 150  # and it replays most of them
+
+
+# ---------------------------------------------------------------------------------------------
+# the BMU search is exactly brute force
+
+
+def test_pruned_search_equals_brute_force():
+    rng = np.random.default_rng(0)
+    fast = GWRReplay(5, 1, activation_threshold=0.9, habituation_threshold=1.0, context_depth=4, seed=0)
+    slow = GWRReplay(5, 1, activation_threshold=0.9, habituation_threshold=1.0, context_depth=4, seed=0)
+    fast._brute_below, slow._brute_below = 0, 10**9
+    walk = np.cumsum(rng.normal(scale=0.3, size=(1500, 5)), axis=0).astype(F32)
+    revisit = walk[rng.integers(0, 1500, 1500)] + rng.normal(scale=0.05, size=(1500, 5)).astype(F32)
+    stream = np.concatenate([walk, revisit])
+    for t in range(len(stream) - 1):
+        for m in (fast, slow):
+            m.add(stream[t], [0.0], stream[t + 1], 0.0, False)
+    assert len(fast) == len(slow) > 500
+    np.testing.assert_array_equal(fast._P[: len(fast)], slow._P[: len(slow)])
+    assert edges(fast) == edges(slow)
+    # and query by query, with random contexts
+    C = rng.normal(size=(4, 5)).astype(F32)
+    for x in rng.normal(scale=5, size=(300, 5)).astype(F32):
+        brute = _top2(fast._dist(x, C, slice(0, len(fast))), None)
+        assert fast._bmus(x, C) == brute
+
+
+# ---------------------------------------------------------------------------------------------
+# reproducibility and persistence
+
+
+def _fill(mem, seed=0, episodes=5, length=40):
+    for s, a, s2, r, d in _random_episodes(np.random.default_rng(seed), mem.state_dim, mem.action_dim,
+                                           episodes, length):
+        mem.add(s, a, s2, r, d)
+
+
+def _same(b1, b2):
+    return all(np.array_equal(x, y) for x, y in zip(b1, b2))
+
+
+def test_same_seed_same_memory_and_batches():
+    m1, m2 = GWRReplay(4, 2, seed=7), GWRReplay(4, 2, seed=7)
+    _fill(m1), _fill(m2)
+    np.testing.assert_array_equal(m1._P[: len(m1)], m2._P[: len(m2)])
+    assert _same(m1.sample(64), m2.sample(64))
+    m3 = GWRReplay(4, 2, seed=8)
+    _fill(m3)
+    assert not _same(m1.sample(64), m3.sample(64))  # the seed matters
+
+
+@pytest.mark.parametrize("sampling", ["uniform-node", "edge-count"])
+def test_save_load_round_trip(tmp_path, sampling):
+    mem = GWRReplay(4, 2, activation_threshold=0.6, habituation_threshold=1.0, sampling=sampling, seed=5)
+    _fill(mem)
+    path = tmp_path / "mem.npz"
+    mem.save(path)
+    back = GWRReplay.load(path)
+    assert len(back) == len(mem) and back.num_edges == mem.num_edges and back.nbytes > 0
+    assert back.params == mem.params
+    assert _same(mem.sample(64), back.sample(64))
+    _fill(mem, seed=1), _fill(back, seed=1)  # identical after further learning too
+    np.testing.assert_array_equal(mem._P[: len(mem)], back._P[: len(back)])
+    assert _same(mem.sample(64), back.sample(64))
+    check_invariants(back)
+
+
+def test_nbytes_counts_everything():
+    mem = GWRReplay(17, 6, context_depth=4)
+    _fill(mem)
+    arrays = [mem._P, mem._wT, mem._h, mem._done, mem._sqn, mem._out_total, mem._src_pos, mem._src_list,
+              mem._trans_src]
+    expected = sum(a.nbytes for a in arrays) + mem.temporal.nbytes + mem.neighbours.nbytes
+    expected += sum(c.context.nbytes + (0 if c.last is None else c.last.nbytes) for c in mem._chains.values())
+    assert mem.nbytes == expected
+    assert mem._P.nbytes == len(mem._P) * 5 * 17 * 4  # float32 positions and K = 4 contexts
+
+
+# ---------------------------------------------------------------------------------------------
+# node removal (off by default, as in the published results)
+
+
+def test_isolated_nodes_are_removed_without_dangling_edges():
+    rng = np.random.default_rng(2)
+    mem = GWRReplay(2, 1, activation_threshold=0.6, habituation_threshold=1.0, context_depth=1, max_edge_age=2,
+                    remove_isolated_nodes=True, sampling="edge-count", seed=0)
+    removed = 0
+    for s, a, s2, r, d in _random_episodes(rng, 2, 1, 30, 30, scale=0.3):
+        before = len(mem)
+        mem.add(s, a, s2, r, d)
+        check_invariants(mem)
+        removed += len(mem) < before
+    assert removed > 0, "the stream should have made some node lonely"
+    mem.sample(32)
+
+
+def test_removal_off_by_default_keeps_every_node():
+    on = GWRReplay(2, 1, activation_threshold=0.6, habituation_threshold=1.0, max_edge_age=2,
+                   remove_isolated_nodes=True)
+    off = GWRReplay(2, 1, activation_threshold=0.6, habituation_threshold=1.0, max_edge_age=2)
+    sizes = {"on": [], "off": []}
+    for s, a, s2, r, d in _random_episodes(np.random.default_rng(2), 2, 1, 30, 30, scale=0.3):
+        for name, m in (("on", on), ("off", off)):  # small steps: many updates, edges age out
+            m.add(s, a, s2, r, d)
+            sizes[name].append(len(m))
+    assert sizes["off"] == sorted(sizes["off"])  # never shrinks
+    assert sizes["on"] != sorted(sizes["on"])
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 10_000),
+    a_T=st.sampled_from([0.3, 0.7, 0.95, 1.0]),
+    h_T=st.sampled_from([0.3, 0.8, 1.0]),
+    K=st.integers(0, 2),
+    remove=st.booleans(),
+    sampling=st.sampled_from(["uniform-node", "edge-count"]),
+    max_age=st.integers(1, 4),
+    chains=st.integers(1, 3),
+)
+def test_invariants_under_random_streams(seed, a_T, h_T, K, remove, sampling, max_age, chains):
+    rng = np.random.default_rng(seed)
+    mem = GWRReplay(2, 1, activation_threshold=a_T, habituation_threshold=h_T, context_depth=K,
+                    remove_isolated_nodes=remove, sampling=sampling, max_edge_age=max_age, seed=seed)
+    state = {c: rng.normal(size=2) for c in range(chains)}
+    for _ in range(120):
+        c = int(rng.integers(chains))
+        s2 = state[c] + rng.normal(scale=0.4, size=2)
+        done = rng.random() < 0.05
+        mem.add(state[c], rng.uniform(-1, 1, 1), s2, float(rng.normal()), done, chain=c)
+        state[c] = rng.normal(size=2) if done or rng.random() < 0.03 else s2
+    check_invariants(mem)
+    if not remove:  # every add links exactly one transition; removal takes some away
+        assert mem.num_transitions == 120
+    b = mem.sample(16)
+    assert b.states.shape == (16, 2) and np.isfinite(np.hstack(b)).all()
+
+
+def test_transition_count_with_removal_can_drop():
+    mem = GWRReplay(2, 1, activation_threshold=0.6, habituation_threshold=1.0, max_edge_age=1,
+                    remove_isolated_nodes=True)
+    for s, a, s2, r, d in _random_episodes(np.random.default_rng(4), 2, 1, 20, 30, scale=0.3):
+        mem.add(s, a, s2, r, d)
+    assert mem.num_transitions < 600  # removed nodes took their transitions with them
+    check_invariants(mem)
+
+
+def test_repr_and_len():
+    mem = GWRReplay(3, 1)
+    assert len(mem) == 2 and "nodes=2" in repr(mem)
+    assert math.isclose(float(mem._h[0]), 1.0)
