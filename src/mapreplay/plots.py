@@ -238,6 +238,10 @@ def fmt_num(x: float, digits: int = 1, suffix: str = "") -> str:
     return f"{x:.{digits}f}{suffix}" if math.isfinite(x) else "–"
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def _md_table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
@@ -248,11 +252,12 @@ def report_markdown(
     summary: pd.DataFrame, runs: pd.DataFrame, root: Path, figures: list[str]
 ) -> str:
     n_inc = int((~runs["complete"].astype(bool)).sum()) if len(runs) else 0
+    n_env = summary["env"].nunique() if len(summary) else 0
     parts = [
         "# Results",
         "",
-        f"From `{root}`: {len(runs)} runs, {summary['env'].nunique() if len(summary) else 0} "
-        f"environments, {len(summary)} settings"
+        f"From `{root}`: {_count(len(runs), 'run')}, {_count(n_env, 'environment')}, "
+        f"{_count(len(summary), 'setting')}"
         + (
             f"; **{n_inc} unfinished run{'s' if n_inc > 1 else ''}**, counted with what "
             "they logged so far."
