@@ -60,8 +60,10 @@ def main(argv: list[str] | None = None) -> int:
         fifo.add(walk[j], actions[j], walk[j + 1], rewards[j], False)
 
     print(f"GWR-R vs FIFO, d={D}, A={A}, K=4, a_T=0.95, h_T=1, {args.reps} timed calls each")
-    header = (f"{'nodes':>8} | {'add GWR':>9} {'add FIFO':>9} {'ratio':>6} | {'sample GWR':>10} "
-              f"{'sample FIFO':>11} {'ratio':>6} | {'B/node GWR':>10} {'B/row FIFO':>10} {'ratio':>6}")
+    header = (
+        f"{'nodes':>8} | {'add GWR':>9} {'add FIFO':>9} {'ratio':>6} | {'sample GWR':>10} "
+        f"{'sample FIFO':>11} {'ratio':>6} | {'B/node GWR':>10} {'B/row FIFO':>10} {'ratio':>6}"
+    )
     print(header)
     print("-" * len(header))
     for n in sorted(args.sizes):
@@ -74,11 +76,16 @@ def main(argv: list[str] | None = None) -> int:
         samp_g = median_us(lambda i: gwr.sample(64), args.reps)
         samp_f = median_us(lambda i: fifo.sample(64), args.reps)
         bg, bf = gwr.nbytes / len(gwr), fifo.nbytes / len(fifo)
-        print(f"{len(gwr):>8} | {add_g:>7.1f}us {add_f:>7.1f}us {add_g / add_f:>6.1f} | "
-              f"{samp_g:>8.1f}us {samp_f:>9.1f}us {samp_g / samp_f:>6.2f} | "
-              f"{bg:>10.0f} {bf:>10.0f} {bg / bf:>6.2f}", flush=True)
-    print(f"\nfinal map: {gwr!r}; {gwr.nbytes / 2**20:.1f} MiB against FIFO "
-          f"{fifo.nbytes / 2**20:.1f} MiB for {len(fifo)} rows")
+        print(
+            f"{len(gwr):>8} | {add_g:>7.1f}us {add_f:>7.1f}us {add_g / add_f:>6.1f} | "
+            f"{samp_g:>8.1f}us {samp_f:>9.1f}us {samp_g / samp_f:>6.2f} | "
+            f"{bg:>10.0f} {bf:>10.0f} {bg / bf:>6.2f}",
+            flush=True,
+        )
+    print(
+        f"\nfinal map: {gwr!r}; {gwr.nbytes / 2**20:.1f} MiB against FIFO "
+        f"{fifo.nbytes / 2**20:.1f} MiB for {len(fifo)} rows"
+    )
     return 0
 
 

@@ -60,7 +60,8 @@ def check_invariants(mem: GWRReplay) -> None:
         assert mem._src_pos[j] == pos
     if mem.params["sampling"] == "edge-count":
         np.testing.assert_array_equal(
-            np.bincount(mem._trans_src[: mem.num_transitions], minlength=n)[:n], mem._out_total[:n])
+            np.bincount(mem._trans_src[: mem.num_transitions], minlength=n)[:n], mem._out_total[:n]
+        )
     # neighbourhood edges: symmetric, live, one id per edge
     g = nb.graph
     nslots, _ = g.live_slots()
@@ -102,8 +103,9 @@ def test_insert_when_activation_below_threshold():
 
 def test_habituation_blocks_insertion_until_it_falls():
     # h_T = 0.8: a fresh BMU (h = 1) learns even from a far input; once h <= 0.8 it inserts
-    mem = GWRReplay(2, 1, activation_threshold=0.5, habituation_threshold=0.8, context_depth=0, eps_b=0.0,
-                    eps_n=0.0)
+    mem = GWRReplay(
+        2, 1, activation_threshold=0.5, habituation_threshold=0.8, context_depth=0, eps_b=0.0, eps_n=0.0
+    )
     place(mem, [0, 0], [10, 0])
     mem.add([1, 0], [0.0], [0, 1], 0.0, False)  # both far (a = 0.37); h_0 = 1 > 0.8: update, h_0 = 0.7
     assert mem._h[0] == pytest.approx(0.7, rel=1e-6)
@@ -116,8 +118,9 @@ def test_habituation_blocks_insertion_until_it_falls():
 def test_habituation_comparison(strict, nodes):
     # h_T = 1 with fresh nodes (h = 1): Algorithm 2's `h_b <= h_T` inserts both inputs; the text's
     # `<` makes the fresh BMU learn the first one instead (h 1 -> 0.7) and only then insert
-    mem = GWRReplay(2, 1, activation_threshold=0.5, habituation_threshold=1.0, context_depth=0,
-                    strict_habituation=strict)
+    mem = GWRReplay(
+        2, 1, activation_threshold=0.5, habituation_threshold=1.0, context_depth=0, strict_habituation=strict
+    )
     place(mem, [0, 0], [10, 0])
     mem.add([3, 0], [0.0], [5, 0], 0.0, False)
     assert len(mem) == nodes
@@ -146,8 +149,9 @@ def test_habituation_sequence():
 
 
 def test_repeated_edge_equations():
-    mem = GWRReplay(2, 2, activation_threshold=0.01, habituation_threshold=1.0, context_depth=0, eps_n=0.0,
-                    phi=0.7)
+    mem = GWRReplay(
+        2, 2, activation_threshold=0.01, habituation_threshold=1.0, context_depth=0, eps_n=0.0, phi=0.7
+    )
     place(mem, [0, 0], [5, 0])
     acts = [[1.0, -1.0], [0.0, 0.5], [-1.0, 1.0]]
     rews = [1.0, 2.0, -4.0]
@@ -246,18 +250,29 @@ def test_chains_are_independent():
 
 def _two_sources(sampling: str) -> GWRReplay:
     """A -> B three times, A -> C once, D -> E once."""
-    mem = GWRReplay(2, 1, activation_threshold=1.0, habituation_threshold=1.0, context_depth=0, eps_n=0.0,
-                    sampling=sampling, seed=3)
+    mem = GWRReplay(
+        2,
+        1,
+        activation_threshold=1.0,
+        habituation_threshold=1.0,
+        context_depth=0,
+        eps_n=0.0,
+        sampling=sampling,
+        seed=3,
+    )
     A, B, C, D, E = [0.5, 0.5], [1.5, 0.5], [0.5, 1.5], [3.0, 3.0], [4.0, 3.0]
     for a, (s, s2) in enumerate([(A, B), (A, B), (A, B), (A, C), (D, E)]):
         mem.add(s, [float(a)], s2, 0.0, False)
     return mem
 
 
-@pytest.mark.parametrize("sampling, probs", [
-    ("uniform-node", {"AB": 0.5 * 3 / 4, "AC": 0.5 * 1 / 4, "DE": 0.5}),  # Section 4
-    ("edge-count", {"AB": 3 / 5, "AC": 1 / 5, "DE": 1 / 5}),  # authors' code
-])
+@pytest.mark.parametrize(
+    "sampling, probs",
+    [
+        ("uniform-node", {"AB": 0.5 * 3 / 4, "AC": 0.5 * 1 / 4, "DE": 0.5}),  # Section 4
+        ("edge-count", {"AB": 3 / 5, "AC": 1 / 5, "DE": 1 / 5}),  # authors' code
+    ],
+)
 def test_sampling_frequencies(sampling, probs):
     mem = _two_sources(sampling)
     assert mem.num_edges == 3 and mem.num_transitions == 5
@@ -287,13 +302,21 @@ def _random_episodes(rng, d, a, episodes, length, scale=1.0):
         s = rng.normal(size=d).astype(F32)
         for t in range(length):
             s2 = (s + rng.normal(scale=scale, size=d)).astype(F32)
-            yield s, rng.uniform(-1, 1, a).astype(F32), s2, float(rng.normal()), t == length - 1 and rng.random() < 0.5
+            yield (
+                s,
+                rng.uniform(-1, 1, a).astype(F32),
+                s2,
+                float(rng.normal()),
+                t == length - 1 and rng.random() < 0.5,
+            )
             s = s2
 
 
 @pytest.mark.parametrize("sampling", ["uniform-node", "edge-count"])
 def test_no_compression_replays_exactly_what_was_added(sampling):
-    mem = GWRReplay(3, 2, activation_threshold=1.0, habituation_threshold=1.0, context_depth=0, sampling=sampling)
+    mem = GWRReplay(
+        3, 2, activation_threshold=1.0, habituation_threshold=1.0, context_depth=0, sampling=sampling
+    )
     added = set()
     for s, a, s2, r, d in _random_episodes(np.random.default_rng(1), 3, 2, 8, 25):
         mem.add(s, a, s2, r, d)
@@ -335,8 +358,9 @@ def test_pruned_search_equals_brute_force():
 
 
 def _fill(mem, seed=0, episodes=5, length=40):
-    for s, a, s2, r, d in _random_episodes(np.random.default_rng(seed), mem.state_dim, mem.action_dim,
-                                           episodes, length):
+    for s, a, s2, r, d in _random_episodes(
+        np.random.default_rng(seed), mem.state_dim, mem.action_dim, episodes, length
+    ):
         mem.add(s, a, s2, r, d)
 
 
@@ -373,8 +397,17 @@ def test_save_load_round_trip(tmp_path, sampling):
 def test_nbytes_counts_everything():
     mem = GWRReplay(17, 6, context_depth=4)
     _fill(mem)
-    arrays = [mem._P, mem._wT, mem._h, mem._done, mem._sqn, mem._out_total, mem._src_pos, mem._src_list,
-              mem._trans_src]
+    arrays = [
+        mem._P,
+        mem._wT,
+        mem._h,
+        mem._done,
+        mem._sqn,
+        mem._out_total,
+        mem._src_pos,
+        mem._src_list,
+        mem._trans_src,
+    ]
     expected = sum(a.nbytes for a in arrays) + mem.temporal.nbytes + mem.neighbours.nbytes
     expected += sum(c.context.nbytes + (0 if c.last is None else c.last.nbytes) for c in mem._chains.values())
     assert mem.nbytes == expected
@@ -387,8 +420,17 @@ def test_nbytes_counts_everything():
 
 def test_isolated_nodes_are_removed_without_dangling_edges():
     rng = np.random.default_rng(2)
-    mem = GWRReplay(2, 1, activation_threshold=0.6, habituation_threshold=1.0, context_depth=1, max_edge_age=2,
-                    remove_isolated_nodes=True, sampling="edge-count", seed=0)
+    mem = GWRReplay(
+        2,
+        1,
+        activation_threshold=0.6,
+        habituation_threshold=1.0,
+        context_depth=1,
+        max_edge_age=2,
+        remove_isolated_nodes=True,
+        sampling="edge-count",
+        seed=0,
+    )
     removed = 0
     for s, a, s2, r, d in _random_episodes(rng, 2, 1, 30, 30, scale=0.3):
         before = len(mem)
@@ -400,8 +442,9 @@ def test_isolated_nodes_are_removed_without_dangling_edges():
 
 
 def test_removal_off_by_default_keeps_every_node():
-    on = GWRReplay(2, 1, activation_threshold=0.6, habituation_threshold=1.0, max_edge_age=2,
-                   remove_isolated_nodes=True)
+    on = GWRReplay(
+        2, 1, activation_threshold=0.6, habituation_threshold=1.0, max_edge_age=2, remove_isolated_nodes=True
+    )
     off = GWRReplay(2, 1, activation_threshold=0.6, habituation_threshold=1.0, max_edge_age=2)
     sizes = {"on": [], "off": []}
     for s, a, s2, r, d in _random_episodes(np.random.default_rng(2), 2, 1, 30, 30, scale=0.3):
@@ -425,8 +468,17 @@ def test_removal_off_by_default_keeps_every_node():
 )
 def test_invariants_under_random_streams(seed, a_T, h_T, K, remove, sampling, max_age, chains):
     rng = np.random.default_rng(seed)
-    mem = GWRReplay(2, 1, activation_threshold=a_T, habituation_threshold=h_T, context_depth=K,
-                    remove_isolated_nodes=remove, sampling=sampling, max_edge_age=max_age, seed=seed)
+    mem = GWRReplay(
+        2,
+        1,
+        activation_threshold=a_T,
+        habituation_threshold=h_T,
+        context_depth=K,
+        remove_isolated_nodes=remove,
+        sampling=sampling,
+        max_edge_age=max_age,
+        seed=seed,
+    )
     state = {c: rng.normal(size=2) for c in range(chains)}
     for _ in range(120):
         c = int(rng.integers(chains))
@@ -442,8 +494,9 @@ def test_invariants_under_random_streams(seed, a_T, h_T, K, remove, sampling, ma
 
 
 def test_transition_count_with_removal_can_drop():
-    mem = GWRReplay(2, 1, activation_threshold=0.6, habituation_threshold=1.0, max_edge_age=1,
-                    remove_isolated_nodes=True)
+    mem = GWRReplay(
+        2, 1, activation_threshold=0.6, habituation_threshold=1.0, max_edge_age=1, remove_isolated_nodes=True
+    )
     for s, a, s2, r, d in _random_episodes(np.random.default_rng(4), 2, 1, 20, 30, scale=0.3):
         mem.add(s, a, s2, r, d)
     assert mem.num_transitions < 600  # removed nodes took their transitions with them

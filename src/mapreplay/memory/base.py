@@ -40,9 +40,7 @@ class ReplayMemory(Protocol):
     state_dim: int
     action_dim: int
 
-    def add(
-        self, state: Any, action: Any, next_state: Any, reward: float, done: float
-    ) -> None: ...
+    def add(self, state: Any, action: Any, next_state: Any, reward: float, done: float) -> None: ...
 
     def sample(self, batch_size: int) -> Batch: ...
 
@@ -128,7 +126,9 @@ def rng_from_json(text: str) -> np.random.Generator:
 # the file format: one .npz, arrays plus a JSON header under "meta"; written atomically
 
 
-def save_npz_atomic(path: str | os.PathLike[str], meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+def save_npz_atomic(
+    path: str | os.PathLike[str], meta: dict[str, Any], arrays: dict[str, np.ndarray]
+) -> None:
     """Write ``arrays`` and ``meta`` to ``path`` via a temporary file and a rename, so a crash
     mid-save never leaves a broken file where a good one was."""
     path = Path(path)
@@ -140,7 +140,7 @@ def save_npz_atomic(path: str | os.PathLike[str], meta: dict[str, Any], arrays: 
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, meta=np.array(json.dumps(meta)), **arrays)
+            np.savez(fh, meta=np.array(json.dumps(meta)), **arrays)  # type: ignore[arg-type]
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -172,7 +172,9 @@ def load_npz(path: str | os.PathLike[str], kind: str) -> tuple[dict[str, Any], d
     return meta, arrays
 
 
-def require_arrays(path: Any, arrays: dict[str, np.ndarray], shapes: dict[str, tuple[int | None, ...]]) -> None:
+def require_arrays(
+    path: Any, arrays: dict[str, np.ndarray], shapes: dict[str, tuple[int | None, ...]]
+) -> None:
     """Every named array present with the given shape (``None`` = any length)."""
     for name, shape in shapes.items():
         if name not in arrays:

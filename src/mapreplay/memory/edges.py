@@ -24,8 +24,12 @@ class SlabGraph:
     callers hold node ids, never slots, across calls that can insert or remove.
     """
 
-    def __init__(self, payload: dict[str, tuple[Any, tuple[int, ...]]], node_capacity: int = 16,
-                 arena_capacity: int = 64):
+    def __init__(
+        self,
+        payload: dict[str, tuple[Any, tuple[int, ...]]],
+        node_capacity: int = 16,
+        arena_capacity: int = 64,
+    ):
         self._spec = payload
         self.start = np.zeros(node_capacity, np.int64)
         self.deg = np.zeros(node_capacity, np.int32)
@@ -38,8 +42,13 @@ class SlabGraph:
     # -- sizes -------------------------------------------------------------------------------
     @property
     def nbytes(self) -> int:
-        return (self.start.nbytes + self.deg.nbytes + self.cap.nbytes + self.nbr.nbytes
-                + sum(a.nbytes for a in self.data.values()))
+        return (
+            self.start.nbytes
+            + self.deg.nbytes
+            + self.cap.nbytes
+            + self.nbr.nbytes
+            + sum(a.nbytes for a in self.data.values())
+        )
 
     def grow_nodes(self, capacity: int) -> None:
         """Make room for node ids below ``capacity``."""
@@ -109,16 +118,17 @@ class SlabGraph:
             return -1
 
     # -- updates -----------------------------------------------------------------------------
-    def append(self, i: int, j: int) -> int:
-        """Add the edge ``i -> j`` (the caller has checked it is absent) and return its slot;
-        its payload is zero until the caller fills it."""
+    def append(self, i: int, j: int, **payload: Any) -> int:
+        """Add the edge ``i -> j`` (the caller has checked it is absent) with the given payload
+        (fields not given are zero) and return its slot. The arena may grow, so index
+        ``self.data`` only after this call."""
         deg, cap = int(self.deg[i]), int(self.cap[i])
         if deg == cap:
             self._move_slab(i, max(_MIN_SLAB, 2 * cap))
         slot = int(self.start[i]) + deg
         self.nbr[slot] = j
-        for arr in self.data.values():
-            arr[slot] = 0
+        for name, arr in self.data.items():
+            arr[slot] = payload.get(name, 0)
         self.deg[i] = deg + 1
         self.live += 1
         return slot
@@ -170,7 +180,7 @@ class SlabGraph:
     def state(self, prefix: str, n: int) -> dict[str, np.ndarray]:
         """The arrays needed to rebuild the first ``n`` nodes' slabs (compacted copy)."""
         self.compact()
-        out = {
+        out: dict[str, np.ndarray] = {
             f"{prefix}start": self.start[:n].copy(),
             f"{prefix}deg": self.deg[:n].copy(),
             f"{prefix}cap": self.cap[:n].copy(),
@@ -191,7 +201,7 @@ class SlabGraph:
             raise ValueError(f"edge tables {prefix!r} do not match {n} nodes")
         if (deg < 0).any() or (deg > cap).any() or (start < 0).any() or (start + cap > used).any():
             raise ValueError(f"edge tables {prefix!r} have slabs outside the arena")
-        for k, (dt, shape) in self._spec.items():
+        for k, (_, shape) in self._spec.items():
             if arrays[f"{prefix}{k}"].shape != (used, *shape):
                 raise ValueError(f"edge payload {prefix}{k} has the wrong shape")
         self.grow_nodes(max(n, len(self.start)))

@@ -31,6 +31,11 @@ class FIFOReplay:
     """Uniform replay over the last ``capacity`` transitions."""
 
     KIND = "mapreplay.FIFOReplay"
+    states: np.ndarray
+    actions: np.ndarray
+    next_states: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
 
     def __init__(self, state_dim: int, action_dim: int, capacity: int = 1_000_000, seed: int | None = 0):
         self.state_dim = check_dim("state_dim", state_dim)
@@ -115,10 +120,18 @@ class FIFOReplay:
         require_arrays(
             path,
             arrays,
-            {"states": (size, d), "actions": (size, a), "next_states": (size, d), "rewards": (size, 1), "dones": (size, 1)},
+            {
+                "states": (size, d),
+                "actions": (size, a),
+                "next_states": (size, d),
+                "rewards": (size, 1),
+                "dones": (size, 1),
+            },
         )
         if not 0 <= ptr < max(mem.capacity, 1) or size > mem.capacity:
-            raise MemoryFileError(f"{str(path)!r}: ptr {ptr} / size {size} do not fit capacity {mem.capacity}")
+            raise MemoryFileError(
+                f"{str(path)!r}: ptr {ptr} / size {size} do not fit capacity {mem.capacity}"
+            )
         rows = min(mem.capacity, max(1024, 1 << max(size - 1, 0).bit_length()))
         mem._alloc(rows)
         for f in _FIELDS:

@@ -123,14 +123,18 @@ class GWRReplay:
         self._max_sqn = 0.0
         # Algorithm 2 line 1: start with two random nodes (uniform [0, 1)^d, as the authors' code)
         for _ in range(2):
-            self._new_node(self.rng.random(self.state_dim).astype(np.float32),
-                           np.zeros((self.K, self.state_dim), np.float32), 0.0)
+            self._new_node(
+                self.rng.random(self.state_dim).astype(np.float32),
+                np.zeros((self.K, self.state_dim), np.float32),
+                0.0,
+            )
 
     # =========================================================================================
     # public API
 
-    def add(self, state: Any, action: Any, next_state: Any, reward: float, done: float,
-            chain: int = 0) -> None:
+    def add(
+        self, state: Any, action: Any, next_state: Any, reward: float, done: float, chain: int = 0
+    ) -> None:
         """Learn one transition (same call as sfujim/TD3's ``ReplayBuffer.add``).
 
         ``done`` is *terminated*. When ``state`` is not this chain's previous ``next_state``,
@@ -165,8 +169,10 @@ class GWRReplay:
         """
         batch_size = check_batch_size(batch_size)
         if self._n_trans == 0:
-            raise ValueError("cannot sample from a GWRReplay with no transition yet: "
-                             "add at least one (state, action, next_state, reward, done)")
+            raise ValueError(
+                "cannot sample from a GWRReplay with no transition yet: "
+                "add at least one (state, action, next_state, reward, done)"
+            )
         rng, T = self.rng, self.temporal
         if self.params["sampling"] == "uniform-node":
             src = self._src_list[rng.integers(0, self._n_src, size=batch_size)]
@@ -207,12 +213,21 @@ class GWRReplay:
     @property
     def nbytes(self) -> int:
         """Bytes held: node arrays, both edge structures, sampling indexes, chain states."""
-        node = sum(a.nbytes for a in (self._P, self._wT, self._h, self._done, self._sqn,
-                                      self._out_total, self._src_pos))
-        chains = sum(c.context.nbytes + (c.last.nbytes if c.last is not None else 0)
-                     for c in self._chains.values())
-        return (node + self.temporal.nbytes + self.neighbours.nbytes + self._src_list.nbytes
-                + self._trans_src.nbytes + chains)
+        node = sum(
+            a.nbytes
+            for a in (self._P, self._wT, self._h, self._done, self._sqn, self._out_total, self._src_pos)
+        )
+        chains = sum(
+            c.context.nbytes + (c.last.nbytes if c.last is not None else 0) for c in self._chains.values()
+        )
+        return (
+            node
+            + self.temporal.nbytes
+            + self.neighbours.nbytes
+            + self._src_list.nbytes
+            + self._trans_src.nbytes
+            + chains
+        )
 
     @property
     def positions(self) -> np.ndarray:
@@ -281,10 +296,7 @@ class GWRReplay:
         T = self.temporal
         slot = T.find(p, j)
         if slot < 0:
-            slot = T.append(p, j)
-            T.data["count"][slot] = 1
-            T.data["action"][slot] = action  # T^A(1) = a_t
-            T.data["reward"][slot] = reward  # T^R(1) = r_t
+            T.append(p, j, count=1, action=action, reward=reward)  # T^A(1) = a_t, T^R(1) = r_t
         else:
             phi = np.float32(self.params["phi"])
             T.data["count"][slot] += 1  # Eq. 3
@@ -503,10 +515,13 @@ class GWRReplay:
             "chain_id": np.array(ids, np.int64),
             "chain_prev": np.array([c.prev for c in chains], np.int64),
             "chain_has_last": np.array([c.last is not None for c in chains], bool),
-            "chain_last": np.array([c.last if c.last is not None else np.zeros(self.state_dim, np.float32)
-                                    for c in chains], np.float32).reshape(len(ids), self.state_dim),
+            "chain_last": np.array(
+                [c.last if c.last is not None else np.zeros(self.state_dim, np.float32) for c in chains],
+                np.float32,
+            ).reshape(len(ids), self.state_dim),
             "chain_context": np.array([c.context for c in chains], np.float32).reshape(
-                len(ids), self.K, self.state_dim),
+                len(ids), self.K, self.state_dim
+            ),
         }
         arrays.update(self.temporal.state("t_", n))
         arrays.update(self.neighbours.state(n))
@@ -537,15 +552,38 @@ class GWRReplay:
             raise MemoryFileError(f"{str(path)!r} has an invalid GWRReplay header ({exc})") from exc
         d, K = mem.state_dim, mem.K
         n_chain = len(arrays.get("chain_id", ()))
-        require_arrays(path, arrays, {
-            "w": (n, d), "ctx": (n, K, d), "h": (n,), "done": (n,), "out_total": (n,),
-            "src_list": (None,), "trans_src": (None,), "chain_id": (None,), "chain_prev": (n_chain,),
-            "chain_has_last": (n_chain,), "chain_last": (n_chain, d), "chain_context": (n_chain, K, d),
-            "t_start": (n,), "t_deg": (n,), "t_cap": (n,), "t_nbr": (None,), "t_count": (None,),
-            "t_action": (None, mem.action_dim), "t_reward": (None,),
-            "nb_start": (n,), "nb_deg": (n,), "nb_cap": (n,), "nb_nbr": (None,), "nb_eid": (None,),
-            "nb_age": (None,), "nb_free": (None,),
-        })
+        require_arrays(
+            path,
+            arrays,
+            {
+                "w": (n, d),
+                "ctx": (n, K, d),
+                "h": (n,),
+                "done": (n,),
+                "out_total": (n,),
+                "src_list": (None,),
+                "trans_src": (None,),
+                "chain_id": (None,),
+                "chain_prev": (n_chain,),
+                "chain_has_last": (n_chain,),
+                "chain_last": (n_chain, d),
+                "chain_context": (n_chain, K, d),
+                "t_start": (n,),
+                "t_deg": (n,),
+                "t_cap": (n,),
+                "t_nbr": (None,),
+                "t_count": (None,),
+                "t_action": (None, mem.action_dim),
+                "t_reward": (None,),
+                "nb_start": (n,),
+                "nb_deg": (n,),
+                "nb_cap": (n,),
+                "nb_nbr": (None,),
+                "nb_eid": (None,),
+                "nb_age": (None,),
+                "nb_free": (None,),
+            },
+        )
         try:
             if n < 2:
                 raise ValueError(f"a map has at least 2 nodes, the file says {n}")
@@ -589,8 +627,10 @@ class GWRReplay:
         return mem
 
     def __repr__(self) -> str:
-        return (f"GWRReplay(nodes={self.n}, edges={self.num_edges}, transitions={self._n_trans}, "
-                f"a_T={self.a_T}, h_T={self.h_T}, K={self.K})")
+        return (
+            f"GWRReplay(nodes={self.n}, edges={self.num_edges}, transitions={self._n_trans}, "
+            f"a_T={self.a_T}, h_T={self.h_T}, K={self.K})"
+        )
 
 
 def _top2(dist: np.ndarray, idx: np.ndarray | None) -> tuple[int, int, float]:

@@ -43,9 +43,8 @@ class NeighbourEdges:
             return
         eid = self._new_id()
         self.age[eid] = 0
-        for u, v in ((i, j), (j, i)):
-            slot = self.graph.append(u, v)  # may grow the arena: index data after the call
-            self.graph.data["eid"][slot] = eid
+        self.graph.append(i, j, eid=eid)
+        self.graph.append(j, i, eid=eid)
         self.count += 1
 
     def disconnect(self, i: int, j: int) -> bool:

@@ -1,0 +1,76 @@
+"""The slab edge lists: exact contents through growth, removal, compaction and renaming."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapreplay.memory.edges import SlabGraph
+from mapreplay.memory.neighbours import NeighbourEdges
+
+
+def contents(g: SlabGraph, n: int) -> dict[int, list[tuple[int, int]]]:
+    return {i: list(zip(g.targets(i).tolist(), g.data["w"][g.slots(i)].tolist())) for i in range(n)}
+
+
+def test_append_find_remove():
+    g = SlabGraph({"w": (np.int32, ())}, node_capacity=4, arena_capacity=4)
+    for j in range(5):  # slab of node 0 moves 2 -> 4 -> 8 slots; the arena grows
+        g.append(0, j, w=10 * j)
+    g.append(1, 0, w=7)
+    assert contents(g, 2) == {0: [(0, 0), (1, 10), (2, 20), (3, 30), (4, 40)], 1: [(0, 7)]}
+    assert g.find(0, 3) >= 0 and g.find(0, 9) == -1 and g.find(1, 0) >= 0
+    g.remove(0, 1)  # the slab's last edge takes the hole
+    assert contents(g, 2)[0] == [(0, 0), (4, 40), (2, 20), (3, 30)]
+    assert g.live == 5
+    with pytest.raises(KeyError):
+        g.remove(0, 1)
+
+
+def test_compaction_keeps_every_slab():
+    g = SlabGraph({"w": (np.float32, (2,))}, node_capacity=8, arena_capacity=8)
+    for i in range(6):
+        for j in range(i + 1):
+            g.append(i, j, w=[i, j])
+    before = {i: (g.targets(i).tolist(), g.data["w"][g.slots(i)].tolist()) for i in range(6)}
+    g.compact()
+    after = {i: (g.targets(i).tolist(), g.data["w"][g.slots(i)].tolist()) for i in range(6)}
+    assert before == after
+    assert g.used == int(g.cap.sum())
+
+
+def test_move_node_renames_everything():
+    g = SlabGraph({"w": (np.int32, ())}, node_capacity=4)
+    g.append(0, 3, w=1)
+    g.append(3, 0, w=2)
+    g.append(3, 3, w=3)
+    g.clear(1)
+    g.move_node(3, 1)
+    assert contents(g, 4) == {0: [(1, 1)], 1: [(0, 2), (1, 3)], 2: [], 3: []}
+
+
+def test_state_restore_round_trip():
+    g = SlabGraph({"w": (np.int32, ())})
+    for i, j in [(0, 1), (1, 2), (2, 0), (0, 2)]:
+        g.append(i, j, w=i * 10 + j)
+    h = SlabGraph({"w": (np.int32, ())})
+    h.restore("x_", g.state("x_", 3), 3)
+    assert contents(h, 3) == contents(g, 3)
+    bad = g.state("x_", 3)
+    bad["x_nbr"][0] = 7
+    with pytest.raises(ValueError, match="do not exist"):
+        SlabGraph({"w": (np.int32, ())}).restore("x_", bad, 3)
+
+
+def test_neighbour_edges_age_and_prune():
+    nb = NeighbourEdges()
+    nb.connect(0, 1)
+    nb.connect(0, 2)
+    assert sorted(nb.neighbours(0).tolist()) == [1, 2] and nb.neighbours(2).tolist() == [0]
+    assert nb.age_and_prune(0, max_age=1) == []  # ages 1, 1
+    nb.connect(0, 1)  # reset to 0
+    assert nb.age_and_prune(0, max_age=1) == [2]  # ages 1, 2: the edge to 2 goes
+    assert nb.neighbours(0).tolist() == [1] and nb.degree(2) == 0 and nb.count == 1
+    nb.connect(2, 1)  # reuses the released id
+    assert nb._next_id == 2 and nb.count == 2
+    assert nb.disconnect(1, 2) and not nb.disconnect(1, 2)
