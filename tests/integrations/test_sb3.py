@@ -1,0 +1,397 @@
+"""The Stable-Baselines3 plug-in (issue 5): GWRReplayBuffer inside SB3's DDPG, TD3 and SAC.
+
+Exact values come from an "exact" map: activation_threshold = habituation_threshold = 1 and
+context_depth = 0 make every distinct state its own node at exactly that position, so every
+transition added comes back unchanged and a large batch lists the map's edges.
+"""
+
+from __future__ import annotations
+
+import importlib
+import subprocess
+import sys
+from typing import Any
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import gymnasium as gym  # noqa: E402
+import torch  # noqa: E402
+from gymnasium import spaces  # noqa: E402
+from stable_baselines3 import SAC, TD3  # noqa: E402
+from stable_baselines3.common.buffers import ReplayBuffer  # noqa: E402
+from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
+from stable_baselines3.common.noise import NormalActionNoise  # noqa: E402
+from stable_baselines3.common.type_aliases import ReplayBufferSamples  # noqa: E402
+from stable_baselines3.common.vec_env import VecNormalize  # noqa: E402
+
+from mapreplay import GWRReplay  # noqa: E402
+from mapreplay.integrations.sb3 import (  # noqa: E402
+    GWRReplayBuffer,
+    StepCallback,
+    make_sb3_model,
+    memory_stats,
+)
+
+ENV = "InvertedPendulum-v5"
+EXACT = dict(activation_threshold=1.0, habituation_threshold=1.0, context_depth=0)
+OBS2 = spaces.Box(-100.0, 100.0, (2,), np.float32)
+ACT1 = spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """SB3 on a shared CPU is many times slower with torch's default thread count."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def exact_buffer(n_envs: int = 1, **kw: Any) -> GWRReplayBuffer:
+    return GWRReplayBuffer(1_000, OBS2, ACT1, device="cpu", n_envs=n_envs, **{**EXACT, **kw})
+
+
+def step(buf: GWRReplayBuffer, obs, next_obs, action, reward, done,
+         infos: list[dict[str, Any]] | None = None) -> None:
+    """One vectorised ``add`` as SB3's ``_store_transition`` makes it (rows = environments)."""
+    n = buf.n_envs
+    buf.add(np.array(obs, np.float32).reshape(n, -1), np.array(next_obs, np.float32).reshape(n, -1),
+            np.array(action, np.float32).reshape(n, -1), np.array(reward, np.float32).reshape(n),
+            np.array(done, bool).reshape(n), infos if infos is not None else [{} for _ in range(n)])
+
+
+def edge_set(mem: GWRReplay) -> set[tuple[tuple[float, ...], tuple[float, ...]]]:
+    """The map's temporal edges as (state, next_state) pairs, from a batch large enough to
+    draw every edge of these tiny maps (seeded, so deterministic)."""
+    b = mem.sample(4_000)
+    return {(tuple(s.tolist()), tuple(t.tolist())) for s, t in zip(b.states, b.next_states)}
+
+
+# ---------------------------------------------------------------------------------------------
+# the optional extra
+
+
+def test_import_mapreplay_does_not_import_sb3():
+    code = "import sys, mapreplay, mapreplay.integrations; print('stable_baselines3' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_missing_sb3_says_how_to_install(monkeypatch):
+    for name in [m for m in sys.modules if m.startswith("stable_baselines3.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # its import now fails
+    monkeypatch.delitem(sys.modules, "mapreplay.integrations.sb3")
+    with pytest.raises(ImportError, match=r"pip install mapreplay\[sb3\]"):
+        importlib.import_module("mapreplay.integrations.sb3")
+
+
+# ---------------------------------------------------------------------------------------------
+# the buffer by hand
+
+
+def test_is_a_replay_buffer_without_its_arrays():
+    buf = GWRReplayBuffer(10**12, OBS2, ACT1)  # SB3's arrays at this size would not fit anywhere
+    assert isinstance(buf, ReplayBuffer)
+    for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+        assert not hasattr(buf, name)
+    assert isinstance(buf.memory, GWRReplay)
+    assert (buf.memory.state_dim, buf.memory.action_dim) == (2, 1)
+    assert (buf.size(), buf.pos, buf.full, buf.n_envs) == (0, 0, False, 1)
+    assert buf.handle_timeout_termination and not buf.optimize_memory_usage
+    assert buf.memory.params["activation_threshold"] == 0.95  # GWRReplay's defaults
+
+
+def test_a_transition_comes_back_exactly_with_sb3_shapes_and_dtypes():
+    buf = exact_buffer()
+    step(buf, [10, 20], [11, 21], [0.25], 2.5, False)
+    assert (buf.size(), buf.pos, len(buf.memory)) == (1, 1, 4)  # 2 start nodes + s + s'
+    batch = buf.sample(3)
+    assert isinstance(batch, ReplayBufferSamples)
+    expect = {"observations": [[10, 20]] * 3, "actions": [[0.25]] * 3,
+              "next_observations": [[11, 21]] * 3, "dones": [[0.0]] * 3, "rewards": [[2.5]] * 3}
+    for name, value in expect.items():
+        t = getattr(batch, name)
+        assert t.dtype == torch.float32 and t.device == torch.device("cpu")
+        assert torch.equal(t, torch.tensor(value, dtype=torch.float32)), name
+    assert batch.discounts is None
+
+
+def test_terminal_state_is_done():
+    buf = exact_buffer()
+    step(buf, [10, 0], [11, 0], [0.5], 1.0, True, [{"terminal_observation": np.array([11, 0])}])
+    b = buf.sample(2)
+    assert b.dones.tolist() == [[1.0], [1.0]]
+    assert b.next_observations.tolist() == [[11.0, 0.0]] * 2
+
+
+@pytest.mark.parametrize("handle_timeout", [True, False])
+def test_a_timeout_never_creates_an_edge(handle_timeout):
+    buf = exact_buffer(handle_timeout_termination=handle_timeout)
+    step(buf, [10, 0], [11, 0], [0.1], 1.0, False)
+    # a time-limit truncation; SB3 has already put the true final observation in next_obs
+    step(buf, [11, 0], [12, 0], [0.2], 1.0, True,
+         [{"TimeLimit.truncated": True, "terminal_observation": np.array([12.0, 0.0])}])
+    step(buf, [50, 0], [51, 0], [0.3], 1.0, False)  # the reset state starts the next episode
+    mem = buf.memory
+    assert (mem.num_edges, mem.num_transitions, len(mem), buf.size()) == (3, 3, 2 + 5, 3)
+    assert edge_set(mem) == {((10, 0), (11, 0)), ((11, 0), (12, 0)), ((50, 0), (51, 0))}
+    b = mem.sample(4_000)
+    final = (b.next_states == [12, 0]).all(axis=1)
+    # truncation is not termination (SB3 issue #284); without the option SB3 treats it as one
+    assert set(b.dones[final, 0].tolist()) == {0.0 if handle_timeout else 1.0}
+    assert set(b.dones[~final, 0].tolist()) == {0.0}
+
+
+def test_every_episode_end_ends_its_own_chain(monkeypatch):
+    buf = exact_buffer(n_envs=3)
+    ended: list[int] = []
+    monkeypatch.setattr(buf.memory, "end_chain", ended.append)
+    step(buf, [[0, 0], [1, 0], [2, 0]], [[0, 1], [1, 1], [2, 1]], [[0], [0], [0]], [0, 0, 0],
+         [False, True, True], [{}, {"TimeLimit.truncated": True}, {}])
+    assert ended == [1, 2]
+
+
+def test_two_envs_keep_two_chains_in_one_map():
+    buf = exact_buffer(n_envs=2)
+    # env 0: 10 -> 11 -> 12 (timeout), reset 30 -> 31;   env 1: 20 -> 21 -> 22 -> 23
+    step(buf, [[10, 0], [20, 0]], [[11, 0], [21, 0]], [[0.1], [0.5]], [1, 2], [False, False])
+    step(buf, [[11, 0], [21, 0]], [[12, 0], [22, 0]], [[0.1], [0.5]], [1, 2], [True, False],
+         [{"TimeLimit.truncated": True}, {}])
+    step(buf, [[30, 0], [22, 0]], [[31, 0], [23, 0]], [[0.1], [0.5]], [1, 2], [False, False])
+    mem = buf.memory
+    assert (mem.num_edges, mem.num_transitions, len(mem), buf.pos) == (6, 6, 2 + 9, 3)
+    assert edge_set(mem) == {((10, 0), (11, 0)), ((11, 0), (12, 0)), ((30, 0), (31, 0)),
+                             ((20, 0), (21, 0)), ((21, 0), (22, 0)), ((22, 0), (23, 0))}
+    b = mem.sample(4_000)
+    from_env1 = b.states[:, 0] >= 20
+    from_env1 &= b.states[:, 0] < 30
+    assert set(b.actions[from_env1, 0].tolist()) == {0.5}
+    assert set(b.rewards[from_env1, 0].tolist()) == {2.0}
+
+
+def test_env_i_is_chain_i_of_the_memory():
+    """With the paper's settings (context K = 4) the buffer's map is, to the bit, a GWRReplay fed
+    env i as chain i; feeding both envs as one chain gives another map."""
+    rng = np.random.default_rng(3)
+    walks = np.cumsum(rng.normal(0, 0.3, (40, 2, 2)), axis=0).astype(np.float32)
+    acts = rng.uniform(-1, 1, (40, 2, 1)).astype(np.float32)
+    buf = GWRReplayBuffer(1_000, OBS2, ACT1, n_envs=2, seed=5)
+    per_env, one_chain = GWRReplay(2, 1, seed=5), GWRReplay(2, 1, seed=5)
+    for t in range(39):
+        step(buf, walks[t], walks[t + 1], acts[t], [1.0, -1.0], [False, False])
+        for i in range(2):
+            per_env.add(walks[t, i], acts[t, i], walks[t + 1, i], [1.0, -1.0][i], 0.0, chain=i)
+            one_chain.add(walks[t, i], acts[t, i], walks[t + 1, i], [1.0, -1.0][i], 0.0)
+    assert np.array_equal(buf.memory.positions, per_env.positions)
+    assert buf.memory.num_edges == per_env.num_edges
+    got, want = buf.memory.sample(64), per_env.sample(64)
+    assert all(np.array_equal(x, y) for x, y in zip(got, want))
+    assert (one_chain.positions.shape != per_env.positions.shape
+            or not np.array_equal(one_chain.positions, per_env.positions))
+
+
+def test_vec_normalize_env_normalises_the_batch():
+    buf = exact_buffer()
+    step(buf, [10, 20], [11, 21], [0.25], 2.5, False)
+    venv = VecNormalize(make_vec_env(ENV, n_envs=1), norm_obs=True, norm_reward=True)
+    # statistics for the buffer's 2-d observations (the env's own are never used here)
+    venv.obs_rms.mean, venv.obs_rms.var = np.array([1.0, 2.0]), np.array([4.0, 9.0])
+    venv.ret_rms.var = np.array(16.0)
+    b = buf.sample(1, env=venv)
+    want = np.clip((np.array([10, 20]) - [1, 2]) / np.sqrt(np.array([4, 9]) + venv.epsilon), -10, 10)
+    assert np.allclose(b.observations.numpy(), want[None], rtol=1e-6)
+    assert b.observations.dtype == torch.float32 and b.rewards.dtype == torch.float32
+    assert np.allclose(b.rewards.numpy(), 2.5 / np.sqrt(16 + venv.epsilon), rtol=1e-6)
+    venv.close()
+
+
+def test_reset_forgets_everything():
+    buf = exact_buffer(seed=7)
+    step(buf, [10, 20], [11, 21], [0.25], 2.5, False)
+    buf.reset()
+    assert (buf.size(), buf.pos, len(buf.memory), buf.memory.num_edges) == (0, 0, 2, 0)
+    assert np.array_equal(buf.memory.positions, GWRReplay(2, 1, seed=7, **EXACT).positions)
+    with pytest.raises(ValueError, match="no transition yet"):
+        buf.sample(4)
+
+
+# ---------------------------------------------------------------------------------------------
+# bad configurations
+
+
+@pytest.mark.parametrize(("obs_space", "act_space", "match"), [
+    (spaces.Dict({"a": OBS2}), ACT1, "Dict observations"),
+    (spaces.Box(0, 255, (32, 32, 3), np.uint8), ACT1, "image observations"),
+    (spaces.Box(0, 1, (3, 8, 8), np.float32), ACT1, "image observations"),
+    (spaces.Box(0, 1, (3, 4), np.float32), ACT1, "1-d observations"),
+    (spaces.Discrete(5), ACT1, "Box observation space"),
+    (OBS2, spaces.Discrete(3), "Box action space"),
+])
+def test_spaces_the_map_cannot_hold(obs_space, act_space, match):
+    with pytest.raises(ValueError, match=match):
+        GWRReplayBuffer(100, obs_space, act_space)
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    (dict(optimize_memory_usage=True), "optimize_memory_usage"),
+    (dict(n_envs=0), "n_envs"),
+    (dict(activation_treshold=0.5), "unknown GWRReplayBuffer keyword.*activation_treshold"),
+    (dict(activation_threshold=2.0), r"activation_threshold must be in \(0, 1\]"),
+    (dict(sampling="fifo"), "sampling must be one of"),
+])
+def test_bad_keywords(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        GWRReplayBuffer(100, OBS2, ACT1, **kwargs)
+
+
+def test_bad_rows():
+    buf = exact_buffer(n_envs=2)
+    with pytest.raises(ValueError, match=r"obs must have shape \(2, 2\)"):
+        buf.add(np.zeros((1, 2)), np.zeros((2, 2)), np.zeros((2, 1)), np.zeros(2), np.zeros(2),
+                [{}, {}])
+    with pytest.raises(ValueError, match="one dict per environment"):
+        buf.add(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 1)), np.zeros(2), np.zeros(2),
+                [{}])
+    with pytest.raises(ValueError, match="finite"):
+        step(buf, [[0, np.nan], [0, 0]], [[1, 1], [1, 1]], [[0], [0]], [0, 0], [False, False])
+
+
+def test_sb3_passes_optimize_memory_usage_and_gets_the_error():
+    with pytest.raises(ValueError, match="optimize_memory_usage"):
+        TD3("MlpPolicy", ENV, replay_buffer_class=GWRReplayBuffer, optimize_memory_usage=True,
+            replay_buffer_kwargs=dict(handle_timeout_termination=False))
+
+
+# ---------------------------------------------------------------------------------------------
+# inside SB3
+
+
+@pytest.mark.parametrize("n_envs", [1, 2])
+@pytest.mark.parametrize("algo", [TD3, SAC])
+def test_sb3_learns_with_the_buffer(algo, n_envs):
+    env = make_vec_env(ENV, n_envs=n_envs, seed=0)
+    model = algo("MlpPolicy", env, replay_buffer_class=GWRReplayBuffer, learning_starts=100,
+                 batch_size=32, seed=0, device="cpu",
+                 replay_buffer_kwargs=dict(activation_threshold=0.95), policy_kwargs=dict(
+                     net_arch=[32, 32]))
+    model.learn(300)
+    buf = model.replay_buffer
+    assert isinstance(buf, GWRReplayBuffer) and buf.n_envs == n_envs
+    assert buf.size() == model.num_timesteps == 300  # every env step linked into the map
+    assert buf.pos == 300 // n_envs
+    assert 2 < len(buf.memory) <= 2 + 300 + 300
+    assert model._n_updates >= (300 - 100) // n_envs - 1  # one gradient step per vector step
+    b = buf.sample(16)
+    assert [tuple(t.shape) for t in b[:5]] == [(16, 4), (16, 1), (16, 4), (16, 1), (16, 1)]
+    assert all(t.dtype == torch.float32 for t in b[:5])
+    env.close()
+
+
+@pytest.mark.parametrize("n_envs", [1, 2])
+def test_the_true_final_observation_is_stored(n_envs):
+    """Through SB3's own loop: episodes end by termination (the pole falls under random
+    actions) and by a 10-step time limit; the stored final states are the
+    ``terminal_observation``s, terminated ones done 1 and truncated ones done 0, and the
+    reset observations start unlinked chains (one edge per transition, none more)."""
+    env = make_vec_env(ENV, n_envs=n_envs, seed=1, env_kwargs=dict(max_episode_steps=10))
+    finals: dict[tuple[float, ...], float] = {}
+
+    def record(local: dict[str, Any], _: Any) -> bool:
+        for i, done in enumerate(local["dones"]):
+            if done:
+                info = local["infos"][i]
+                obs = tuple(np.float32(info["terminal_observation"]).tolist())
+                finals[obs] = 0.0 if info["TimeLimit.truncated"] else 1.0
+        return True
+
+    model = TD3("MlpPolicy", env, replay_buffer_class=GWRReplayBuffer, learning_starts=10_000,
+                replay_buffer_kwargs=EXACT, seed=0, device="cpu")
+    model.learn(120, callback=record)
+    mem = model.replay_buffer.memory
+    assert 0.0 in finals.values() and 1.0 in finals.values()
+    positions = {tuple(p.tolist()) for p in mem.positions}
+    assert set(finals) <= positions
+    b = mem.sample(20_000)
+    seen = {tuple(s.tolist()): float(d) for s, d in zip(b.next_states, b.dones[:, 0])}
+    assert {s: seen[s] for s in finals} == finals
+    assert mem.num_edges == mem.num_transitions == 120  # distinct states: one edge each
+    env.close()
+
+
+def test_save_and_load_replay_buffer_give_the_same_next_batch(tmp_path):
+    model = TD3("MlpPolicy", ENV, replay_buffer_class=GWRReplayBuffer, learning_starts=50,
+                batch_size=16, seed=0, device="cpu", policy_kwargs=dict(net_arch=[16]))
+    model.learn(120)
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    want = model.replay_buffer.sample(32)
+    other = TD3("MlpPolicy", ENV, replay_buffer_class=GWRReplayBuffer, seed=1, device="cpu")
+    other.load_replay_buffer(tmp_path / "buffer.pkl")
+    loaded = other.replay_buffer
+    assert isinstance(loaded, GWRReplayBuffer) and loaded.size() == 120
+    got = loaded.sample(32)
+    for name, w, g in zip(ReplayBufferSamples._fields, want, got):
+        assert (w is None and g is None) or torch.equal(w, g), name
+    other.learn(20, reset_num_timesteps=False)  # and SB3 trains on with it
+    assert loaded.size() == 140
+
+
+# ---------------------------------------------------------------------------------------------
+# what the training loop calls
+
+
+@pytest.mark.parametrize("algo", ["sb3-ddpg", "sb3-td3", "sb3-sac", "TD3"])
+def test_make_sb3_model(algo):
+    gwr = dict(activation_threshold=0.9, context_depth=2)
+    model = make_sb3_model(algo, ENV, gwr, seed=4, batch_size=64, discount=0.98, tau=0.01,
+                           learning_starts=7, expl_noise=0.2)
+    assert type(model).__name__ == algo.removeprefix("sb3-").upper()
+    buf = model.replay_buffer
+    assert isinstance(buf, GWRReplayBuffer)
+    assert buf.memory.params["activation_threshold"] == 0.9 and buf.memory.K == 2
+    assert np.array_equal(buf.memory.positions, GWRReplay(4, 1, seed=4, **gwr).positions)
+    assert (model.batch_size, model.gamma, model.tau, model.learning_starts) == (64, 0.98, 0.01, 7)
+    if algo == "sb3-sac":
+        assert model.action_noise is None
+    else:
+        assert isinstance(model.action_noise, NormalActionNoise)
+        assert np.array_equal(model.action_noise._sigma, [0.2])
+    size, nbytes = memory_stats(model)
+    assert (size, nbytes) == (2, buf.memory.nbytes)
+
+
+def test_make_sb3_model_fifo_and_errors():
+    model = make_sb3_model("sb3-td3", ENV, None, buffer_size=500, learning_starts=1_000)
+    assert type(model.replay_buffer) is ReplayBuffer and model.replay_buffer.buffer_size == 500
+    model.learn(30)
+    size, nbytes = memory_stats(model)
+    assert size == 30 and nbytes == sum(getattr(model.replay_buffer, k).nbytes for k in (
+        "observations", "next_observations", "actions", "rewards", "dones", "timeouts"))
+    with pytest.raises(ValueError, match="algo must be one of"):
+        make_sb3_model("sb3-ppo", ENV, {})
+    with pytest.raises(ValueError, match="expl_noise"):
+        make_sb3_model("td3", ENV, {}, expl_noise=-1)
+    with pytest.raises(ValueError, match="unknown GWRReplayBuffer keyword"):
+        make_sb3_model("td3", ENV, {"capacity": 10})
+
+
+def test_step_callback_calls_at_multiples():
+    calls: list[int] = []
+    model = make_sb3_model("td3", make_vec_env(ENV, n_envs=2, seed=0), {}, learning_starts=1_000)
+    model.learn(100, callback=StepCallback(25, calls.append))
+    assert calls == [26, 50, 76, 100]  # 2 steps at a time: each multiple once, at most 1 late
+    stop = StepCallback(20, lambda t: t < 40)
+    model.learn(100, callback=stop)
+    assert model.num_timesteps == 40
+    with pytest.raises(ValueError, match="every"):
+        StepCallback(0, print)
+
+
+def test_gym_env_instance_is_accepted():
+    env = gym.make(ENV)
+    model = make_sb3_model("sac", env, EXACT, learning_starts=1_000)
+    model.learn(10)
+    assert model.replay_buffer.size() == 10
