@@ -20,6 +20,7 @@ import time
 import numpy as np
 
 from mapreplay import FIFOReplay, GWRReplay
+from mapreplay.threads import limit_threads
 
 D, A = 17, 6
 
@@ -39,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reps", type=int, default=400, help="timed calls per figure")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+    limit_threads(1)  # as in training: one BLAS thread (see mapreplay/threads.py)
 
     rng = np.random.default_rng(args.seed)
     total = max(args.sizes) + args.reps * (len(args.sizes) + 2) + 10
