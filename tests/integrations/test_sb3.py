@@ -120,6 +120,16 @@ def test_a_transition_comes_back_exactly_with_sb3_shapes_and_dtypes():
     assert batch.discounts is None
 
 
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(
+    not torch.cuda.is_available(), reason="no CUDA device"))])
+def test_batches_land_on_the_buffer_device(device):
+    buf = GWRReplayBuffer(1_000, OBS2, ACT1, device=device, **EXACT)
+    step(buf, [10, 20], [11, 21], [0.25], 2.5, False)
+    b = buf.sample(2)
+    assert {t.device.type for t in b[:5]} == {device}
+    assert b.observations.cpu().tolist() == [[10.0, 20.0]] * 2
+
+
 def test_terminal_state_is_done():
     buf = exact_buffer()
     step(buf, [10, 0], [11, 0], [0.5], 1.0, True, [{"terminal_observation": np.array([11, 0])}])
