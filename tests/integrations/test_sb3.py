@@ -31,8 +31,10 @@ from mapreplay import GWRReplay  # noqa: E402
 from mapreplay.integrations.sb3 import (  # noqa: E402
     GWRReplayBuffer,
     StepCallback,
+    load_sb3,
     make_sb3_model,
     memory_stats,
+    save_sb3,
 )
 
 ENV = "InvertedPendulum-v5"
@@ -398,6 +400,37 @@ def test_step_callback_calls_at_multiples():
     assert model.num_timesteps == 40
     with pytest.raises(ValueError, match="every"):
         StepCallback(0, print)
+
+
+def test_save_sb3_and_load_sb3_resume_the_run(tmp_path):
+    env = make_vec_env(ENV, n_envs=2, seed=0)
+    model = make_sb3_model("sb3-td3", env, {}, seed=0, learning_starts=40, batch_size=16,
+                           policy_kwargs=dict(net_arch=[16]))
+    model.learn(80)
+    save_sb3(model, tmp_path / "ckpt")
+    want = model.replay_buffer.sample(8)
+    actor = {k: v.clone() for k, v in model.actor.state_dict().items()}
+    back = load_sb3("sb3-td3", tmp_path / "ckpt", make_vec_env(ENV, n_envs=2, seed=1))
+    assert back.num_timesteps == 80 and isinstance(back.replay_buffer, GWRReplayBuffer)
+    assert all(torch.equal(actor[k], v) for k, v in back.actor.state_dict().items())
+    got = back.replay_buffer.sample(8)
+    assert all(torch.equal(w, g) for w, g in zip(want[:5], got[:5]))
+    edges = back.replay_buffer.memory.num_edges
+    back.learn(20, reset_num_timesteps=False)
+    assert back.num_timesteps == 100 and back.replay_buffer.size() == 100
+    assert back.replay_buffer.memory.num_edges <= edges + 20
+    with pytest.raises(ValueError, match="algo must be one of"):
+        load_sb3("ppo", tmp_path / "ckpt", env)
+
+
+def test_timings_add_up():
+    buf = exact_buffer()
+    assert buf.timings == {"mem_add_s": 0.0, "mem_sample_s": 0.0}
+    step(buf, [10, 20], [11, 21], [0.25], 2.5, False)
+    buf.sample(4)
+    assert buf.timings["mem_add_s"] > 0 and buf.timings["mem_sample_s"] > 0
+    buf.reset()
+    assert buf.timings == {"mem_add_s": 0.0, "mem_sample_s": 0.0}
 
 
 def test_gym_env_instance_is_accepted():

@@ -19,6 +19,8 @@ uses, and every batch comes from it. What SB3 maps to what is in ``docs/sb3.md``
 from __future__ import annotations
 
 import inspect
+import os
+import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -41,8 +43,8 @@ except ImportError as exc:  # the sb3 extra is optional
 
 from mapreplay.memory.gwr import GWRReplay
 
-__all__ = ["ALGOS", "GWR_KEYWORDS", "GWRReplayBuffer", "StepCallback", "make_sb3_model",
-           "memory_stats"]
+__all__ = ["ALGOS", "GWR_KEYWORDS", "GWRReplayBuffer", "StepCallback", "load_sb3",
+           "make_sb3_model", "memory_stats", "save_sb3"]
 
 # the GWRReplay keywords the buffer accepts (its keyword-only parameters, seed included)
 GWR_KEYWORDS: tuple[str, ...] = tuple(
@@ -103,6 +105,8 @@ class GWRReplayBuffer(ReplayBuffer):
         self.handle_timeout_termination = bool(handle_timeout_termination)
         self._gwr_kwargs = dict(gwr_kwargs)
         self.memory = GWRReplay(state_dim, action_dim, **self._gwr_kwargs)
+        # cumulative seconds in add / sample (the loop's mem_add_s and mem_sample_s columns)
+        self.timings = {"mem_add_s": 0.0, "mem_sample_s": 0.0}
 
     # ------------------------------------------------------------------------------------------
     # what the SB3 algorithms call
@@ -117,6 +121,7 @@ class GWRReplayBuffer(ReplayBuffer):
         infos: list[dict[str, Any]],
     ) -> None:
         """One vectorised step: row ``i`` of each argument is environment ``i``'s transition."""
+        t0 = time.perf_counter()
         n, d, a_dim = self.n_envs, self.memory.state_dim, self.memory.action_dim
         obs_ = _rows("obs", obs, (n, d))
         next_ = _rows("next_obs", next_obs, (n, d))
@@ -134,12 +139,14 @@ class GWRReplayBuffer(ReplayBuffer):
             if ended:  # Algorithm 1 l. 17: the reset state starts a new chain, unlinked
                 self.memory.end_chain(i)
         self.pos += 1
+        self.timings["mem_add_s"] += time.perf_counter() - t0
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
         """``batch_size`` transitions drawn from the map (``GWRReplay.sample``), as SB3's
         ``ReplayBufferSamples`` on ``self.device``: observations and next observations
         ``(B, obs_dim)``, actions ``(B, act_dim)``, dones and rewards ``(B, 1)``, all float32;
         normalised by ``env`` when it is a ``VecNormalize``, as SB3's buffer does."""
+        t0 = time.perf_counter()
         b = self.memory.sample(batch_size)
         data = (
             self._normalize_obs(b.states, env),
@@ -148,7 +155,9 @@ class GWRReplayBuffer(ReplayBuffer):
             b.dones,  # d_{s'} of the node: already 0 for time-limit truncations
             self._normalize_reward(b.rewards, env),
         )
-        return ReplayBufferSamples(*(self.to_torch(np.asarray(x, np.float32)) for x in data))
+        out = ReplayBufferSamples(*(self.to_torch(np.asarray(x, np.float32)) for x in data))
+        self.timings["mem_sample_s"] += time.perf_counter() - t0
+        return out
 
     def _get_samples(self, batch_inds: np.ndarray,
                      env: VecNormalize | None = None) -> ReplayBufferSamples:
@@ -162,6 +171,7 @@ class GWRReplayBuffer(ReplayBuffer):
         """Forget everything: a fresh map with the same keywords (and seed)."""
         super().reset()
         self.memory = GWRReplay(self.memory.state_dim, self.memory.action_dim, **self._gwr_kwargs)
+        self.timings = dict.fromkeys(self.timings, 0.0)
 
     @property
     def nbytes(self) -> int:
@@ -235,13 +245,9 @@ def make_sb3_model(
     fraction of the half-width, as the project's DDPG), for DDPG and TD3; SAC explores by its
     own entropy term and ignores it. Other keywords go to the SB3 constructor unchanged.
     """
-    from stable_baselines3 import DDPG, SAC, TD3
     from stable_baselines3.common.noise import NormalActionNoise
 
-    name = algo.lower().removeprefix("sb3-")
-    classes: dict[str, type[OffPolicyAlgorithm]] = {"ddpg": DDPG, "td3": TD3, "sac": SAC}
-    if name not in classes:
-        raise ValueError(f"algo must be one of {', '.join(ALGOS)} (or sb3-...); got {algo!r}")
+    name, cls = _algo_class(algo)
     if not (isinstance(expl_noise, (int, float)) and np.isfinite(expl_noise) and expl_noise >= 0):
         raise ValueError(f"expl_noise must be a finite number >= 0; got {expl_noise!r}")
     kwargs: dict[str, Any] = dict(algo_kwargs)
@@ -252,12 +258,22 @@ def make_sb3_model(
     if memory_kwargs is not None:
         kwargs["replay_buffer_class"] = GWRReplayBuffer
         kwargs["replay_buffer_kwargs"] = {"seed": seed, **memory_kwargs}
-    model = classes[name]("MlpPolicy", env, buffer_size=buffer_size, seed=seed, device=device,
+    model = cls("MlpPolicy", env, buffer_size=buffer_size, seed=seed, device=device,
                           verbose=verbose, **kwargs)
     if name != "sac" and expl_noise > 0:
         act_dim = get_action_dim(model.action_space)  # vectorised per env by SB3 in learn()
         model.action_noise = NormalActionNoise(np.zeros(act_dim), np.full(act_dim, float(expl_noise)))
     return model
+
+
+def _algo_class(algo: str) -> tuple[str, type[OffPolicyAlgorithm]]:
+    from stable_baselines3 import DDPG, SAC, TD3
+
+    classes: dict[str, type[OffPolicyAlgorithm]] = {"ddpg": DDPG, "td3": TD3, "sac": SAC}
+    name = algo.lower().removeprefix("sb3-") if isinstance(algo, str) else ""
+    if name not in classes:
+        raise ValueError(f"algo must be one of {', '.join(ALGOS)} (or sb3-...); got {algo!r}")
+    return name, classes[name]
 
 
 def memory_stats(model: OffPolicyAlgorithm) -> tuple[int, int]:
@@ -272,6 +288,35 @@ def memory_stats(model: OffPolicyAlgorithm) -> tuple[int, int]:
     arrays = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
     nbytes = sum(getattr(buf, k).nbytes for k in arrays if hasattr(buf, k))
     return buf.size() * buf.n_envs, nbytes
+
+
+AGENT_FILE = "sb3_agent.zip"
+BUFFER_FILE = "sb3_replay_buffer.pkl"
+
+
+def save_sb3(model: OffPolicyAlgorithm, folder: str | os.PathLike[str]) -> None:
+    """Write ``model`` (networks, optimisers, step count: ``model.save``) and its replay buffer
+    (``save_replay_buffer``: the whole map and its random state) into ``folder``, as
+    ``sb3_agent.zip`` and ``sb3_replay_buffer.pkl``."""
+    os.makedirs(folder, exist_ok=True)
+    model.save(os.path.join(folder, AGENT_FILE))
+    model.save_replay_buffer(os.path.join(folder, BUFFER_FILE))
+
+
+def load_sb3(algo: str, folder: str | os.PathLike[str], env: Any,
+             device: str = "cpu") -> OffPolicyAlgorithm:
+    """The model :func:`save_sb3` wrote into ``folder``, on ``env``, with its replay buffer.
+    Continue with ``model.learn(n, reset_num_timesteps=False)``. SB3 resets ``env`` then (it
+    keeps no observation of a loaded model), so every environment's episode in progress ends:
+    its chain in the map is ended here too."""
+    _, cls = _algo_class(algo)
+    model = cls.load(os.path.join(folder, AGENT_FILE), env=env, device=device)
+    model.load_replay_buffer(os.path.join(folder, BUFFER_FILE))
+    buf = model.replay_buffer
+    if isinstance(buf, GWRReplayBuffer):
+        for i in range(buf.n_envs):
+            buf.memory.end_chain(i)
+    return model
 
 
 class StepCallback(BaseCallback):
