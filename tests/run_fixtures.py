@@ -85,3 +85,17 @@ def ht_run(run_dir: Path, h_t: float, **kw: Any) -> Path:
 
 def fifo_run(run_dir: Path, capacity: int = 1_000_000, **kw: Any) -> Path:
     return make_run(run_dir, memory="fifo", capacity=capacity, **kw)
+
+
+def fake_train(config: dict[str, Any], run_dir: str) -> None:
+    """A runner for ``mapreplay.sweep`` that trains nothing: it writes a finished run folder whose
+    final memory size is ``100 + 10 * seed`` (a FIFO: ``min(capacity, 100)``) and counts its calls
+    in ``calls.txt`` beside the sweep's results."""
+    path = Path(run_dir)
+    seed = int(config["seed"])
+    size = min(int(config["capacity"]), 100) if config["memory"] == "fifo" else 100 + 10 * seed
+    cfg = {k: v for k, v in config.items() if k != "versions"}
+    make_run(path, returns=[0, seed], sizes=[0, size], wall_s=[0, 1],
+             timesteps=[0, cfg["max_timesteps"]], **cfg)  # fmt: skip
+    with open(path.parents[1] / "calls.txt", "a") as f:
+        f.write(f"{path.parent.name}/{path.name}\n")

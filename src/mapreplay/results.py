@@ -157,13 +157,25 @@ NOT_A_SETTING = {
 }  # fmt: skip
 
 
+# Settings a FIFO run ignores (mapreplay.config.GWR_KEYS): two baselines differing only in these
+# are the same baseline.
+GWR_ONLY = {
+    "activation_threshold", "habituation_threshold", "tau_b", "tau_n", "kappa", "phi",
+    "context_depth", "beta", "max_edge_age", "eps_b", "eps_n", "remove_isolated_nodes", "sampling",
+}  # fmt: skip
+
+
+def ignored_keys(config: dict[str, Any]) -> set[str]:
+    """The config entries that do not change what a run computes: run plumbing, and the GWR-R
+    settings of a FIFO run."""
+    return NOT_A_SETTING | (GWR_ONLY if config.get("memory") == "fifo" else set())
+
+
 def signature(config: dict[str, Any]) -> tuple[tuple[str, str], ...]:
-    """What makes two runs the same setting: every config entry but the seed and run plumbing."""
-    return tuple(
-        sorted(
-            (k, json.dumps(v, sort_keys=True)) for k, v in config.items() if k not in NOT_A_SETTING
-        )
-    )
+    """What makes two runs the same setting: every config entry but the seed and run plumbing
+    (and, for a FIFO, the GWR-R settings)."""
+    skip = ignored_keys(config)
+    return tuple(sorted((k, json.dumps(v, sort_keys=True)) for k, v in config.items() if k not in skip))
 
 
 @dataclass

@@ -61,6 +61,7 @@ from typing import Any
 
 from mapreplay.results import (
     CONFIG_FILE,
+    GWR_ONLY,
     SWEEP_META_FILE,
     is_complete,
     last_timestep,
@@ -170,9 +171,7 @@ def _parse_match(value: Any, where: str) -> Match | None:
     return Match(name, per_seed)
 
 
-def load_sweep(
-    path: str | os.PathLike[str], storage: str | os.PathLike[str] = DEFAULT_STORAGE
-) -> Sweep:
+def load_sweep(path: str | os.PathLike[str], storage: str | os.PathLike[str] = DEFAULT_STORAGE) -> Sweep:
     """Read a sweep file and expand its grid (results under ``storage``, made absolute)."""
     path = Path(path)
     try:
@@ -256,9 +255,7 @@ def build_sweep(
         if t.match is not None:
             target = [u for u in trials if u.setting == t.match.setting]
             if not target:
-                raise SweepError(
-                    f"{where}: {t.setting}: matches {t.match.setting!r}, not a setting"
-                )
+                raise SweepError(f"{where}: {t.setting}: matches {t.match.setting!r}, not a setting")
             if target[0].match is not None:
                 raise SweepError(f"{where}: {t.setting}: matches another matched setting")
     return Sweep(name, results, trials, source, names)
@@ -283,9 +280,7 @@ def resolve_matches(sweep: Sweep) -> tuple[list[Trial], list[tuple[Trial, str]]]
         sources = [
             u
             for u in sweep.trials
-            if u.setting == t.match.setting
-            and u.env == t.env
-            and (not t.match.per_seed or u.seed == t.seed)
+            if u.setting == t.match.setting and u.env == t.env and (not t.match.per_seed or u.seed == t.seed)
         ]
         if not sources:
             waiting.append((t, f"{t.match.setting} has no run of {t.env}, seed {t.seed}"))
@@ -318,13 +313,11 @@ def check_same_config(t: Trial) -> None:
     changed sweep file (or two sweeps sharing ``results`` but not their meaning) is an error, not
     a silent reuse."""
     saved = run_config(read_json(t.run_dir / CONFIG_FILE))
+    skip = PLUMBING | (GWR_ONLY if t.config.get("memory") == "fifo" else set())
     diff = [
         k
         for k, v in t.config.items()
-        if k not in PLUMBING
-        and k in saved
-        and not (k == "capacity" and t.match is not None)
-        and saved[k] != v
+        if k not in skip and k in saved and not (k == "capacity" and t.match is not None) and saved[k] != v
     ]
     if diff:
         raise SweepError(
@@ -400,9 +393,9 @@ class Outcome:
     interrupted: bool = False
 
 
-def ray_temp_dir(results: Path) -> Path:
-    """A short temp dir of this sweep's own Ray: one per results folder and process."""
-    tag = hashlib.sha1(f"{results}:{os.getpid()}".encode()).hexdigest()[:8]
+def ray_temp_dir(results: Path, pid: int | None = None) -> Path:
+    """A short temp dir of this sweep's own Ray: one per results folder and driver process."""
+    tag = hashlib.sha1(f"{results}:{pid or os.getpid()}".encode()).hexdigest()[:8]
     base = Path("/tmp") if Path("/tmp").is_dir() else Path(os.path.realpath(os.sep))
     return base / f"mr-ray-{tag}"
 

@@ -1,0 +1,271 @@
+"""``mapreplay sweep``: the grid a file expands to, skip-finished resume, the memory-matched FIFO
+(with a fake runner, no Ray), and a real two-trial sweep on Ray that is stopped and resumed."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from mapreplay import sweep as sw
+from mapreplay.results import is_complete, load_run, read_json
+from run_fixtures import at_run
+
+FAKE = "run_fixtures:fake_train"
+TESTS = Path(__file__).parent
+
+
+def grid(**top: Any) -> dict[str, Any]:
+    data: dict[str, Any] = {
+        "name": "t",
+        "seeds": 2,
+        "base": {"env": "InvertedPendulum-v5", "max_timesteps": 100, "habituation_threshold": 1.0},
+        "settings": [
+            {"name": "baseline", "memory": "fifo"},
+            {"name": "aT0.9", "activation_threshold": 0.9},
+            {"name": "match", "capacity": "match:aT0.9"},
+            {"name": "match_seed", "capacity": "match:aT0.9:per-seed", "seeds": [1]},
+        ],
+    }
+    data.update(top)
+    return data
+
+
+def calls(results: Path) -> list[str]:
+    f = results / "calls.txt"
+    return f.read_text().split() if f.exists() else []
+
+
+# ---------------------------------------------------------------------------------------------
+# the grid
+
+
+def test_grid_expands_settings_envs_and_seeds(tmp_path: Path) -> None:
+    s = sw.build_sweep(grid(), tmp_path)
+    assert s.results == (tmp_path / "t").resolve()
+    assert [t.id for t in s.trials] == [
+        "baseline/InvertedPendulum-v5__fifo__0", "baseline/InvertedPendulum-v5__fifo__1",
+        "aT0.9/InvertedPendulum-v5__gwr__0", "aT0.9/InvertedPendulum-v5__gwr__1",
+        "match/InvertedPendulum-v5__fifo__0", "match/InvertedPendulum-v5__fifo__1",
+        "match_seed/InvertedPendulum-v5__fifo__1",
+    ]  # fmt: skip
+    t = s.trials[3]
+    assert t.run_dir == s.results / "aT0.9" / "InvertedPendulum-v5__gwr__1"
+    assert t.config["activation_threshold"] == 0.9 and t.config["habituation_threshold"] == 1.0
+    assert (t.config["seed"], t.config["torch_threads"], t.config["progress"]) == (1, 1, False)
+    assert t.config["runs_dir"] == str(s.results / "aT0.9")
+    assert t.config["eval_freq"] == 2_500  # TrainConfig's default where the file says nothing
+    assert [len(p) for p in s.phases()] == [4, 3]
+    assert s.trials[4].match == sw.Match("aT0.9") and s.trials[4].config["memory"] == "fifo"
+    assert s.trials[6].match == sw.Match("aT0.9", per_seed=True)
+
+    two = sw.build_sweep(
+        {"seeds": [3], "settings": [{"name": "b", "memory": "fifo", "env": ["A-v5", "B-v5"]}]},
+        tmp_path,
+    )
+    assert [t.id for t in two.trials] == ["b/A-v5__fifo__3", "b/B-v5__fifo__3"]
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"base": {"activation_treshold": 0.9}}, "not TrainConfig settings"),
+        ({"base": {"seed": 3}}, "set by the sweep"),
+        ({"seeds": 0}, "at least one"),
+        ({"settings": [{"name": "a b"}]}, "needs a name"),
+        ({"settings": [{"name": "a"}, {"name": "a", "seeds": [5]}]}, "used twice"),
+        ({"settings": [{"name": "m", "capacity": "match:nope"}]}, "not a setting"),
+        ({"settings": [{"name": "m", "memory": "gwr", "capacity": "match:m"}]}, "for memory"),
+        ({"oops": 1}, "unknown top-level"),
+    ],
+)
+def test_bad_sweep_files_are_refused(tmp_path: Path, change: dict[str, Any], message: str) -> None:
+    with pytest.raises(sw.SweepError, match=message):
+        sw.build_sweep(grid(**change), tmp_path)
+
+
+def test_load_sweep_reads_toml_and_the_shipped_configs_parse(tmp_path: Path) -> None:
+    configs = sorted((TESTS.parent / "configs").glob("*.toml"))
+    assert len(configs) >= 10
+    for path in configs:
+        s = sw.load_sweep(path, tmp_path)
+        assert s.trials, path
+    ip = sw.load_sweep(TESTS.parent / "configs" / "invertedpendulum_at.toml", tmp_path)
+    assert sorted({t.setting for t in ip.trials}) == [
+        "aT0.88", "aT0.92", "aT0.96", "aT0.98", "baseline"
+    ]  # fmt: skip
+    assert len(ip.trials) == 50 and {t.config["max_timesteps"] for t in ip.trials} == {100_000}
+
+
+# ---------------------------------------------------------------------------------------------
+# resume and the matched FIFO, with a fake runner and no Ray
+
+
+def test_matched_capacity_is_read_from_the_matching_runs(tmp_path: Path) -> None:
+    s = sw.build_sweep(grid(), tmp_path)
+    ready, waiting = sw.resolve_matches(s)
+    assert ready == [] and len(waiting) == 3
+    assert "waits for aT0.9/InvertedPendulum-v5__gwr__0" in waiting[0][1]
+    # hand-made finished runs of aT0.9: final sizes 40 (seed 0) and 61 (seed 1)
+    for seed, size in ((0, 40), (1, 61)):
+        at_run(s.results / "aT0.9" / f"InvertedPendulum-v5__gwr__{seed}", 0.9, seed=seed,
+               returns=[0, 1], sizes=[2, size], wall_s=[0, 1])  # fmt: skip
+    ready, waiting = sw.resolve_matches(s)
+    assert waiting == []
+    assert [(t.id, t.config["capacity"]) for t in ready] == [
+        ("match/InvertedPendulum-v5__fifo__0", 50),  # round(mean(40, 61)) = round(50.5) = 50
+        ("match/InvertedPendulum-v5__fifo__1", 50),
+        ("match_seed/InvertedPendulum-v5__fifo__1", 61),  # the same seed's size
+    ]
+    meta = sw.trial_meta(s, ready[0])
+    assert meta["match"] == {"setting": "aT0.9", "label": "a_T = 0.9", "per_seed": False,
+                             "capacity": 50}  # fmt: skip
+
+
+def test_local_sweep_runs_phases_and_skips_finished_trials(tmp_path: Path) -> None:
+    s = sw.build_sweep(grid(), tmp_path)
+    report = sw.run_sweep(s, sw.LocalBackend(1), runner=FAKE, log=lambda _: None)
+    assert report.ok and len(report.ran) == 7 and report.done_before == []
+    assert len(calls(s.results)) == 7
+    # phase 2 ran after phase 1, with capacities from the fake sizes 100 and 110
+    assert load_run(s.results / "match" / "InvertedPendulum-v5__fifo__0").config["capacity"] == 105
+    seeded = s.results / "match_seed" / "InvertedPendulum-v5__fifo__1"
+    assert load_run(seeded).config["capacity"] == 110
+    assert read_json(seeded / "sweep.json")["match"]["capacity"] == 110
+
+    # stop in the middle: one aT0.9 run and one matched run lose their finish
+    for name in ("aT0.9/InvertedPendulum-v5__gwr__1", "match/InvertedPendulum-v5__fifo__0"):
+        (s.results / name / "state.json").write_text('{"status": "interrupted"}')
+    s = sw.build_sweep(grid(), tmp_path)
+    report = sw.run_sweep(s, sw.LocalBackend(1), runner=FAKE, log=lambda _: None)
+    assert report.ok and len(report.done_before) == 5
+    assert report.ran == ["aT0.9/InvertedPendulum-v5__gwr__1", "match/InvertedPendulum-v5__fifo__0"]
+    assert len(calls(s.results)) == 9  # nothing finished ran twice
+
+    # a third time: nothing to do
+    report = sw.run_sweep(sw.build_sweep(grid(), tmp_path), sw.LocalBackend(1), runner=FAKE,
+                          log=lambda _: None)  # fmt: skip
+    assert report.ok and report.ran == [] and len(report.done_before) == 7
+
+
+def test_a_finished_run_with_other_settings_is_an_error(tmp_path: Path) -> None:
+    sw.run_sweep(sw.build_sweep(grid(), tmp_path), sw.LocalBackend(1), runner=FAKE,
+                 only=["aT0.9"], log=lambda _: None)  # fmt: skip
+    changed = grid()
+    changed["settings"][1]["activation_threshold"] = 0.8
+    with pytest.raises(sw.SweepError, match="activation_threshold: 0.9 there, 0.8 here"):
+        sw.run_sweep(sw.build_sweep(changed, tmp_path), sw.LocalBackend(1), runner=FAKE)
+
+
+def test_ray_temp_dir_is_short() -> None:
+    d = sw.ray_temp_dir(Path("/some/very/long/path" * 10))
+    assert str(d).startswith("/tmp/mr-ray-") and len(str(d)) <= sw.MAX_RAY_TEMP_LEN
+
+
+# ---------------------------------------------------------------------------------------------
+# Ray, with the real trainer
+
+TINY = """
+name = "tiny"
+seeds = [0]
+
+[base]
+env = "InvertedPendulum-v5"
+max_timesteps = 300
+start_timesteps = 100
+eval_freq = 100
+eval_episodes = 1
+batch_size = 16
+checkpoint_every = 100
+habituation_threshold = 1.0
+
+[[settings]]
+name = "first"
+memory = "fifo"
+
+[[settings]]
+name = "second"
+activation_threshold = 0.9
+max_timesteps = 2000
+eval_freq = 500
+checkpoint_every = 250
+"""
+
+
+@pytest.fixture(scope="module")
+def ray_session() -> Iterator[None]:
+    """One local Ray for the module (start-up is slow), with a short temp dir of its own."""
+    ray = pytest.importorskip("ray")
+    temp = sw.ray_temp_dir(Path(f"test-sweep-{os.getpid()}"))
+    ray.init(address="local", num_cpus=2, _temp_dir=str(temp), include_dashboard=False,
+             log_to_driver=False)  # fmt: skip
+    yield
+    ray.shutdown()
+    shutil.rmtree(temp, ignore_errors=True)
+
+
+def _wait_for(cond: Any, timeout: float, proc: subprocess.Popen[bytes]) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        if proc.poll() is not None:
+            out = proc.stdout.read().decode() if proc.stdout else ""
+            pytest.fail(f"the sweep ended early ({proc.returncode}):\n{out[-3000:]}")
+        time.sleep(0.2)
+    pytest.fail("timed out")
+
+
+def test_ray_sweep_stopped_and_resumed(tmp_path: Path, ray_session: None) -> None:
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    storage = tmp_path / "sweeps"
+    first = storage / "tiny" / "first" / "InvertedPendulum-v5__fifo__0"
+    second = storage / "tiny" / "second" / "InvertedPendulum-v5__gwr__0"
+    # the sweep on a Ray of its own, one trial at a time; killed (the driver and its Ray) once
+    # the first trial is done and the second has saved a checkpoint
+    cmd = [sys.executable, "-m", "mapreplay.sweep", str(cfg), "--storage", str(storage),
+           "--num-cpus", "1", "--quiet"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)  # fmt: skip
+
+    def checkpointed() -> bool:
+        try:
+            return bool(read_json(second / "state.json").get("checkpoint"))
+        except (OSError, ValueError):
+            return False
+
+    try:
+        _wait_for(lambda: is_complete(first), 120, proc)
+        _wait_for(checkpointed, 60, proc)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # its own session: the driver and Ray's processes
+        proc.wait()
+        # a killed sweep leaves its Ray temp dir behind (for a post-mortem); this one is not needed
+        shutil.rmtree(sw.ray_temp_dir((storage / "tiny").resolve(), proc.pid), ignore_errors=True)
+    assert is_complete(first)
+    assert not is_complete(second), "stopped too late to test a resume"
+    started = (second / "config.json").read_text()
+    stamp = (first / "metrics.csv").stat().st_mtime_ns, (first / "agent.pt").stat().st_mtime_ns
+    # the same command again (here on the module's Ray): only the unfinished trial runs
+    s = sw.load_sweep(cfg, storage)
+    backend = sw.RayBackend(None, None, sw.ray_temp_dir(s.results), max_failures=0, verbose=0)
+    report = sw.run_sweep(s, backend, log=lambda _: None)
+    assert report.ok, report
+    assert report.done_before == ["first/InvertedPendulum-v5__fifo__0"]
+    assert report.ran == ["second/InvertedPendulum-v5__gwr__0"]
+    assert is_complete(second)
+    assert ((first / "metrics.csv").stat().st_mtime_ns, (first / "agent.pt").stat().st_mtime_ns) == stamp
+    rows = load_run(second).rows
+    assert [r["timestep"] for r in rows] == [0, 500, 1000, 1500, 2000]
+    assert (second / "config.json").read_text() == started  # continued, not started again
+    assert read_json(second / "sweep.json")["setting"] == "second"
+    assert sw.main([str(cfg), "--storage", str(storage), "--dry-run"]) == 0
