@@ -27,9 +27,10 @@ from stable_baselines3.common.noise import NormalActionNoise  # noqa: E402
 from stable_baselines3.common.type_aliases import ReplayBufferSamples  # noqa: E402
 from stable_baselines3.common.vec_env import VecNormalize  # noqa: E402
 
-from mapreplay import GWRReplay  # noqa: E402
+from mapreplay import Batch, GWRReplay  # noqa: E402
 from mapreplay.integrations.sb3 import (  # noqa: E402
     GWRReplayBuffer,
+    SB3Agent,
     StepCallback,
     load_sb3,
     make_sb3_model,
@@ -438,3 +439,61 @@ def test_gym_env_instance_is_accepted():
     model = make_sb3_model("sac", env, EXACT, learning_starts=1_000)
     model.learn(10)
     assert model.replay_buffer.size() == 10
+
+
+# ---------------------------------------------------------------------------------------------
+# an SB3 learner inside the project's own loop
+
+
+@pytest.mark.parametrize("algo", ["sb3-ddpg", "sb3-td3", "sb3-sac"])
+def test_sb3_agent_learns_from_a_project_memory(algo, tmp_path):
+    env = gym.make(ENV)
+    low, high = env.action_space.low, env.action_space.high  # [-3, 3]
+    agent = SB3Agent(algo, 4, 1, low, high, seed=0, discount=0.98, tau=0.01,
+                     policy_kwargs=dict(net_arch=[16]))
+    assert (agent.model.gamma, agent.model.tau) == (0.98, 0.01)
+    memory = GWRReplay(4, 1, seed=0)
+    state, _ = env.reset(seed=0)
+    losses: dict[str, float] = {}
+    for t in range(150):  # Algorithm 1 in miniature: random start steps, then the policy
+        action = env.action_space.sample() if t < 50 else agent.select_action(state)
+        assert action.shape == (1,) and low[0] <= action[0] <= high[0]
+        next_state, reward, terminated, truncated, _ = env.step(action)
+        memory.add(state, action, next_state, float(reward), float(terminated))
+        if t >= 50:
+            losses = agent.update(memory.sample(16))
+        state = next_state
+        if terminated or truncated:
+            memory.end_chain()
+            state, _ = env.reset()
+    assert agent.model._n_updates == 100 and "critic_loss" in losses
+    torch.save(agent.state_dict(), tmp_path / "agent.pt")
+    other = SB3Agent(algo, 4, 1, low, high, seed=9, discount=0.98, tau=0.01,
+                     policy_kwargs=dict(net_arch=[16]))
+    other.load_state_dict(torch.load(tmp_path / "agent.pt", weights_only=True))
+    probe = np.linspace(-0.1, 0.1, 4, dtype=np.float32)
+    assert np.array_equal(other.select_action(probe), agent.select_action(probe))
+    assert other.model._n_updates == 100
+    batch = memory.sample(16)
+    torch.manual_seed(1)
+    want = agent.update(batch)
+    torch.manual_seed(1)
+    assert other.update(batch) == want  # optimisers, targets (and SAC's alpha) restored too
+    env.close()
+
+
+def test_sb3_agent_rescales_actions_to_sb3_units(monkeypatch):
+    agent = SB3Agent("td3", 2, 2, [-3.0, 0.0], [3.0, 10.0], policy_kwargs=dict(net_arch=[8]))
+    seen = []
+    monkeypatch.setattr(agent.model, "train",
+                        lambda gradient_steps, batch_size: seen.append(agent._feed.sample(batch_size)))
+    one = np.ones((1, 1), np.float32)
+    agent.update(Batch(np.zeros((1, 2), np.float32), np.array([[3.0, 2.5]], np.float32),
+                       np.ones((1, 2), np.float32), 2 * one, one))
+    b = seen[0]
+    assert b.actions.tolist() == [[1.0, -0.5]]
+    assert (b.rewards.item(), b.dones.item(), b.next_observations.tolist()) == (2.0, 1.0, [[1, 1]])
+    with pytest.raises(ValueError, match="finite action bounds"):
+        SB3Agent("td3", 2, 1, -np.inf, 1.0)
+    with pytest.raises(RuntimeError, match="project's memory"):
+        agent.model.replay_buffer.add()
