@@ -62,6 +62,7 @@ from typing import Any
 from mapreplay.results import (
     CONFIG_FILE,
     GWR_ONLY,
+    STATE_FILE,
     SWEEP_META_FILE,
     is_complete,
     last_timestep,
@@ -483,12 +484,12 @@ class RayBackend:
             tid = res.config["trial"] if res.config else "?"
             if res.error is not None:
                 out.failed[tid] = f"{type(res.error).__name__}: {res.error}".splitlines()[0]
-            else:
+        for tid, p in by_id.items():
+            if is_complete(Path(p["run_dir"])):
                 out.ran.append(tid)
-        # Tune stops its trials on Ctrl-C and returns; their folders are simply unfinished
-        out.interrupted = any(
-            not is_complete(Path(p["run_dir"])) for p in payloads if p["id"] not in out.failed
-        )
+            elif tid not in out.failed:
+                # Tune stops its trials on Ctrl-C and returns; their folders are simply unfinished
+                out.interrupted = True
         return out
 
 
@@ -558,6 +559,20 @@ class SweepReport:
         return not (self.failed or self.waiting or self.interrupted)
 
 
+def _resume_note(run_dir: Path) -> str:
+    """What ``train`` will do with the folder: start, continue from a checkpoint, or start
+    again."""
+    if not (run_dir / CONFIG_FILE).exists():
+        return "new"
+    try:
+        ckpt = read_json(run_dir / STATE_FILE).get("checkpoint")
+    except (OSError, ValueError):
+        ckpt = None
+    if ckpt:
+        return f"continues from {ckpt}"
+    return f"starts again: no checkpoint (had logged step {last_timestep(run_dir)})"
+
+
 def run_sweep(
     sweep: Sweep,
     backend: RayBackend | LocalBackend,
@@ -593,8 +608,7 @@ def run_sweep(
                 if id(t) in selected and t.id not in done_before and t.id not in report.waiting
             ]
             for t in todo:
-                last = last_timestep(t.run_dir) if (t.run_dir / CONFIG_FILE).exists() else None
-                state = f"resumes after step {last}" if last is not None else "new"
+                state = _resume_note(t.run_dir)
                 cap = f" capacity {t.config['capacity']}" if t.match else ""
                 log(f"  phase {phase}: {t.id} ({state}){cap}")
             if dry_run or not todo:
