@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml Makefile
 setup: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/mapreplay demo
+	$(BIN)/mapreplay compare --env InvertedPendulum-v5 --activation-threshold 0.96 --max-timesteps 50000 --seed 0
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

@@ -1,0 +1,86 @@
+"""What GWR-R costs a whole training run: the same DDPG run with FIFO and then with GWR-R, in
+one process, one torch thread, and the wall time of each with the ratio GWR-R / FIFO and the
+time split (environment, action selection, agent update, memory add, memory sample, evaluation).
+
+The default is the paper's slowest setting: HalfCheetah-v5 at activation_threshold=0.55 (the
+paper: GWR-R 6 h 31 min against the baseline's 18 min, 21.7x). Target: ratio <= 1.15 at the
+full 100k steps. Shorter runs keep the paper's 15 % of random start steps and its evaluation
+every 2,500 steps (6 episodes, 6,000 HalfCheetah steps each time, the same for both memories).
+
+    python benchmarks/bench_overhead.py [--env HalfCheetah-v5] [--activation-threshold 0.55]
+                                        [--steps 100000] [--seed 0] [--keep]
+    mapreplay bench overhead --steps 20000
+
+The machine may be shared: the two runs are timed one after the other, so read the ratio, and
+rerun when another job's load changed in between.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+from mapreplay.config import TrainConfig
+from mapreplay.train import TIME_KEYS, train
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--env", default="HalfCheetah-v5")
+    p.add_argument("--activation-threshold", type=float, default=0.55)
+    p.add_argument("--steps", type=int, default=100_000, help="environment steps per run")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--progress", action="store_true", help="show each run's progress bar")
+    p.add_argument("--keep", action="store_true", help="keep the run folders (printed)")
+    args = p.parse_args()
+    if args.steps < 40:
+        p.error("--steps must be at least 40")
+
+    out = Path(tempfile.mkdtemp(prefix="bench_overhead_"))
+    common = dict(
+        env=args.env,
+        seed=args.seed,
+        max_timesteps=args.steps,
+        start_timesteps=round(0.15 * args.steps),
+        eval_freq=2_500,
+        activation_threshold=args.activation_threshold,
+        runs_dir=str(out),
+        progress=args.progress,
+    )
+    summaries = {}
+    for memory in ("fifo", "gwr"):
+        cfg = TrainConfig(memory=memory, run_name=memory, **common)
+        t0 = time.perf_counter()
+        run = train(cfg)
+        total = time.perf_counter() - t0
+        summaries[memory] = json.loads((run / "summary.json").read_text()) | {"total_s": total}
+        print(f"{memory:4s} done in {total:7.1f} s", flush=True)
+
+    f, g = summaries["fifo"], summaries["gwr"]
+    print(f"\n{args.env}, {args.steps} steps ({common['start_timesteps']} random), seed {args.seed}, "
+          f"GWR-R a_T {args.activation_threshold}")
+    print(f"{'':18s}{'FIFO':>10s}{'GWR-R':>10s}{'GWR-R/FIFO':>12s}")
+    print(f"{'wall time (s)':18s}{f['wall_s']:10.1f}{g['wall_s']:10.1f}{g['wall_s'] / f['wall_s']:12.3f}")
+    for key in TIME_KEYS:
+        a, b = f["time_split_s"][key], g["time_split_s"][key]
+        ratio = f"{b / a:12.2f}" if a > 0 else f"{'':12s}"
+        print(f"{'  ' + key[:-2] + ' (s)':18s}{a:10.1f}{b:10.1f}{ratio}")
+    print(f"{'memory size':18s}{f['memory_size']:10d}{g['memory_size']:10d}"
+          f"{g['memory_size'] / f['memory_size']:12.3f}")
+    print(f"{'memory MiB':18s}{f['memory_bytes'] / 2**20:10.2f}{g['memory_bytes'] / 2**20:10.2f}"
+          f"{g['memory_bytes'] / f['memory_bytes']:12.3f}")
+    print(f"{'final return':18s}{f['final_return']:10.1f}{g['final_return']:10.1f}")
+    print(f"\nratio GWR-R / FIFO wall time: {g['wall_s'] / f['wall_s']:.3f} (target <= 1.15 at 100k "
+          "steps; paper: 21.7x)")
+    if args.keep:
+        print(f"run folders: {out}/fifo {out}/gwr")
+    else:
+        shutil.rmtree(out, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
