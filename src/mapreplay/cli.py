@@ -58,6 +58,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return commands[cmd](rest)
     except UsageError as exc:
         return _error(str(exc))
+    except KeyboardInterrupt:  # before the loop's own handler was in place: nothing to save
+        print("mapreplay: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 def _error(msg: str) -> int:
