@@ -147,10 +147,7 @@ def test_report_tables(out: Path) -> None:
     assert "| a_T | baseline | 3.0s | 1.00× |" in md
     assert "|  | a_T = 0.9 | 15.0s | 5.00× |" in md
     assert "| h_T | h_T = 0.5 | 6.0s | 2.00× |" in md
-    assert (
-        "| a_T = 0.9 | 2 | 50 | 4.88 KiB | 50.0 % | 125.0 % | 15.0 ± 5.0 | 20.0 ± 5.0 | 5.00× |"
-        in md
-    )
+    assert "| a_T = 0.9 | 2 | 50 | 4.88 KiB | 50.0 % | 125.0 % | 15.0 ± 5.0 | 20.0 ± 5.0 | 5.00× |" in md
     assert "| a_T = 0.55 | 2 (1 done) | 14 |" in md
     assert "**1 unfinished run**, counted" in md
     assert "![fig2_activation.png](fig2_activation.png)" in md
@@ -182,13 +179,8 @@ def test_settings_that_differ_elsewhere_are_not_merged(tmp_path: Path) -> None:
 
 
 def test_setting_labels() -> None:
-    assert (
-        setting_of({"memory": "fifo", "capacity": 10**6, "max_timesteps": 10**5}).label
-        == "baseline"
-    )
-    assert (
-        setting_of({"memory": "fifo", "capacity": 500, "max_timesteps": 10**5}).label == "FIFO 500"
-    )
+    assert setting_of({"memory": "fifo", "capacity": 10**6, "max_timesteps": 10**5}).label == "baseline"
+    assert setting_of({"memory": "fifo", "capacity": 500, "max_timesteps": 10**5}).label == "FIFO 500"
     s = setting_of({"memory": "gwr", "activation_threshold": 0.95, "habituation_threshold": 0.8})
     assert (s.group, s.label) == ("gwr", "a_T = 0.95, h_T = 0.8")
 

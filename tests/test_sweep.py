@@ -269,3 +269,13 @@ def test_ray_sweep_stopped_and_resumed(tmp_path: Path, ray_session: None) -> Non
     assert (second / "config.json").read_text() == started  # continued, not started again
     assert read_json(second / "sweep.json")["setting"] == "second"
     assert sw.main([str(cfg), "--storage", str(storage), "--dry-run"]) == 0
+
+
+def test_without_ray_the_error_says_what_to_install(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    cfg = tmp_path / "t.toml"
+    cfg.write_text(TINY)
+    assert sw.main([str(cfg), "--storage", str(tmp_path)]) == 2
+    assert "pip install 'mapreplay[sweep]'" in capsys.readouterr().err

@@ -248,9 +248,7 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def report_markdown(
-    summary: pd.DataFrame, runs: pd.DataFrame, root: Path, figures: list[str]
-) -> str:
+def report_markdown(summary: pd.DataFrame, runs: pd.DataFrame, root: Path, figures: list[str]) -> str:
     n_inc = int((~runs["complete"].astype(bool)).sum()) if len(runs) else 0
     n_env = summary["env"].nunique() if len(summary) else 0
     parts = [
@@ -259,8 +257,7 @@ def report_markdown(
         f"From `{root}`: {_count(len(runs), 'run')}, {_count(n_env, 'environment')}, "
         f"{_count(len(summary), 'setting')}"
         + (
-            f"; **{n_inc} unfinished run{'s' if n_inc > 1 else ''}**, counted with what "
-            "they logged so far."
+            f"; **{n_inc} unfinished run{'s' if n_inc > 1 else ''}**, counted with what they logged so far."
             if n_inc
             else "."
         ),
@@ -298,8 +295,7 @@ def report_markdown(
         rows = [
             [
                 str(r["setting"]),
-                f"{r['seeds']}"
-                + ("" if r["complete"] == r["seeds"] else f" ({r['complete']} done)"),
+                f"{r['seeds']}" + ("" if r["complete"] == r["seeds"] else f" ({r['complete']} done)"),
                 fmt_num(r["final_nodes_mean"], 0),
                 fmt_bytes(r["final_bytes_mean"]),
                 fmt_num(r["memory_pct_of_baseline"], 1, " %"),
@@ -472,9 +468,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         description="Figures 2-4, Tables 2-4 and a per-environment table from run folders.",
     )
     p.add_argument("results_dir", type=Path, help="a sweep's results folder, or any folder of runs")
-    p.add_argument(
-        "--out", type=Path, default=None, help="where to write (default RESULTS_DIR/plots)"
-    )
+    p.add_argument("--out", type=Path, default=None, help="where to write (default RESULTS_DIR/plots)")
     args = p.parse_args(list(argv) if argv is not None else None)
     try:
         files = make_report(args.results_dir, args.out)

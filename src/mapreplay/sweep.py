@@ -88,7 +88,7 @@ MAX_RAY_TEMP_LEN = 40
 
 
 class SweepError(ValueError):
-    """A sweep file that cannot be run as written (the message says where and why)."""
+    """A sweep that cannot be run as written, or not here (the message says where and why)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -406,9 +406,8 @@ def _require_ray() -> Any:
         import ray
         from ray import tune  # noqa: F401
     except ImportError as exc:
-        raise SystemExit(
-            "mapreplay sweep needs Ray Tune: pip install 'mapreplay[sweep]' "
-            "(or run with --local to go without Ray)"
+        raise SweepError(
+            "this needs Ray Tune: pip install 'mapreplay[sweep]' (or run with --local to go without Ray)"
         ) from exc
     return ray
 
