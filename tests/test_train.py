@@ -108,19 +108,8 @@ def test_resume_after_a_crash_equals_the_uninterrupted_run(runs, tmp_path, monke
     assert json.loads((run / "state.json").read_text())["checkpoint"] == "checkpoint-000000200"
     assert (run / "checkpoint-000000200").is_dir() and not (run / "checkpoint-000000100").exists()
     assert resume(run) == run
-    columns = RESULT_COLUMNS if memory == "fifo" else [c for c in RESULT_COLUMNS if c != "memory_bytes"]
-    assert results(run, columns) == results(runs[memory], columns)
+    assert results(run, RESULT_COLUMNS) == results(runs[memory], RESULT_COLUMNS)  # memory_bytes too
     assert not list(run.glob("checkpoint-*"))  # removed once the run finished
-
-
-@pytest.mark.xfail(strict=True, reason="GWRReplay.save compacts its edge arena in place and load "
-                   "sizes it anew, so nbytes after a checkpoint differs (results do not)")
-def test_gwr_memory_bytes_survive_a_checkpoint(runs, tmp_path, monkeypatch):
-    crash_after_checkpoint(monkeypatch, at=200)
-    with pytest.raises(RuntimeError):
-        train(small(tmp_path, "gwr", checkpoint_every=100, run_name="c"))
-    monkeypatch.undo()
-    assert results(resume(tmp_path / "c"), ["memory_bytes"]) == results(runs["gwr"], ["memory_bytes"])
 
 
 def test_truncation_ends_the_episode_but_is_not_done(tmp_path, monkeypatch):

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from mapreplay.config import NON_RESULT_KEYS, TrainConfig, check_spaces, make_memory
+from mapreplay.threads import limit_threads
 
 METRIC_COLUMNS = (
     "timestep",
@@ -254,7 +255,7 @@ class _Run:
         import torch
 
         cfg = self.cfg
-        torch.set_num_threads(cfg.torch_threads)
+        limit_threads(cfg.torch_threads)  # torch and numpy's BLAS (the GWR-R search) alike
         torch.manual_seed(cfg.seed)
         np.random.seed(cfg.seed)  # noqa: NPY002 (for library code that still draws from it)
         self.env = gym.make(cfg.env)

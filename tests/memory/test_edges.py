@@ -55,6 +55,7 @@ def test_state_restore_round_trip():
         g.append(i, j, w=i * 10 + j)
     h = SlabGraph({"w": (np.int32, ())})
     h.restore("x_", g.state("x_", 3), 3)
+    assert h.nbytes == g.nbytes
     assert contents(h, 3) == contents(g, 3)
     bad = g.state("x_", 3)
     bad["x_nbr"][0] = 7

@@ -388,9 +388,11 @@ def test_save_load_round_trip(tmp_path, sampling):
     assert len(back) == len(mem) and back.num_edges == mem.num_edges and back.nbytes > 0
     assert back.params == mem.params
     assert _same(mem.sample(64), back.sample(64))
+    assert back.nbytes == mem.nbytes  # capacities are saved, so sizes agree too
     _fill(mem, seed=1), _fill(back, seed=1)  # identical after further learning too
     np.testing.assert_array_equal(mem._P[: len(mem)], back._P[: len(back)])
     assert _same(mem.sample(64), back.sample(64))
+    assert back.nbytes == mem.nbytes
     check_invariants(back)
 
 

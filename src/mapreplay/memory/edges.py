@@ -178,13 +178,14 @@ class SlabGraph:
 
     # -- persistence -------------------------------------------------------------------------
     def state(self, prefix: str, n: int) -> dict[str, np.ndarray]:
-        """The arrays needed to rebuild the first ``n`` nodes' slabs (compacted copy)."""
-        self.compact()
+        """The arrays of the first ``n`` nodes' slabs, exactly as they lie (dead slots and
+        capacity included, so a restored graph grows and compacts as this one would)."""
         out: dict[str, np.ndarray] = {
             f"{prefix}start": self.start[:n].copy(),
             f"{prefix}deg": self.deg[:n].copy(),
             f"{prefix}cap": self.cap[:n].copy(),
             f"{prefix}nbr": self.nbr[: self.used].copy(),
+            f"{prefix}arena": np.array(len(self.nbr), np.int64),
         }
         for k, arr in self.data.items():
             out[f"{prefix}{k}"] = arr[: self.used].copy()
@@ -197,9 +198,16 @@ class SlabGraph:
         cap = arrays[f"{prefix}cap"].astype(np.int32)
         nbr = arrays[f"{prefix}nbr"].astype(np.int32)
         used = len(nbr)
+        arena = int(arrays[f"{prefix}arena"])
         if not (start.shape == deg.shape == cap.shape == (n,)):
             raise ValueError(f"edge tables {prefix!r} do not match {n} nodes")
-        if (deg < 0).any() or (deg > cap).any() or (start < 0).any() or (start + cap > used).any():
+        if (
+            arena < used
+            or (deg < 0).any()
+            or (deg > cap).any()
+            or (start < 0).any()
+            or (start + cap > used).any()
+        ):
             raise ValueError(f"edge tables {prefix!r} have slabs outside the arena")
         for k, (_, shape) in self._spec.items():
             if arrays[f"{prefix}{k}"].shape != (used, *shape):
@@ -210,7 +218,7 @@ class SlabGraph:
         self.cap[:] = 0
         self.start[:n], self.deg[:n], self.cap[:n] = start, deg, cap
         self.used = 0
-        self._grow_arena(max(64, used))
+        self._grow_arena(arena)
         self.nbr[:used] = nbr
         for k in self._spec:
             self.data[k][:used] = arrays[f"{prefix}{k}"]

@@ -534,6 +534,9 @@ class GWRReplay:
             "n": n,
             "n_transitions": self._n_trans,
             "max_sqn": self._max_sqn,
+            # capacities, so that a loaded memory grows (and reports nbytes) as this one would
+            "node_capacity": len(self._P),
+            "trans_capacity": len(self._trans_src),
             "rng": rng_state_json(self.rng),
         }
         save_npz_atomic(path, meta, arrays)
@@ -575,6 +578,9 @@ class GWRReplay:
                 "t_count": (None,),
                 "t_action": (None, mem.action_dim),
                 "t_reward": (None,),
+                "t_arena": (),
+                "nb_arena": (),
+                "nb_capacity": (2,),
                 "nb_start": (n,),
                 "nb_deg": (n,),
                 "nb_cap": (n,),
@@ -587,7 +593,10 @@ class GWRReplay:
         try:
             if n < 2:
                 raise ValueError(f"a map has at least 2 nodes, the file says {n}")
-            while len(mem._w) < n:
+            node_cap, trans_cap = int(meta["node_capacity"]), int(meta["trans_capacity"])
+            if node_cap < n or trans_cap < n_trans * (mem.params["sampling"] == "edge-count"):
+                raise ValueError("capacities smaller than the contents")
+            while len(mem._P) < node_cap:
                 mem._grow_nodes()
             mem.n = n
             mem._P[:n, 0], mem._P[:n, 1:] = arrays["w"], arrays["ctx"]
@@ -609,7 +618,7 @@ class GWRReplay:
             if mem.params["sampling"] == "edge-count":
                 if len(ts) != n_trans:
                     raise ValueError("the transition index does not match the edge counts")
-                mem._trans_src = np.zeros(max(64, len(ts)), np.int32)
+                mem._trans_src = np.zeros(trans_cap, np.int32)
                 mem._trans_src[: len(ts)] = ts
             mem._n_trans = n_trans
             mem._refresh_sqn(np.arange(n))

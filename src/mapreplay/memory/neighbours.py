@@ -100,6 +100,7 @@ class NeighbourEdges:
         out = self.graph.state("nb_", n)
         out["nb_age"] = self.age[: self._next_id].copy()
         out["nb_free"] = self._free[: self._n_free].copy()
+        out["nb_capacity"] = np.array([len(self.age), len(self._free)], np.int64)
         return out
 
     def restore(self, arrays: dict[str, np.ndarray], n: int) -> None:
@@ -108,10 +109,13 @@ class NeighbourEdges:
         eids = self.graph.data["eid"][self.graph.live_slots()[0]]
         if len(eids) and (eids.min() < 0 or eids.max() >= len(age)):
             raise ValueError("neighbourhood edges refer to unknown edge ids")
+        age_cap, free_cap = (int(c) for c in arrays["nb_capacity"])
+        if age_cap < len(age) or free_cap < len(free):
+            raise ValueError("neighbourhood edge capacities are smaller than their contents")
         self._next_id = len(age)
-        self.age = np.zeros(max(64, len(age)), np.int32)
+        self.age = np.zeros(age_cap, np.int32)
         self.age[: len(age)] = age
         self._n_free = len(free)
-        self._free = np.zeros(max(64, len(free)), np.int32)
+        self._free = np.zeros(free_cap, np.int32)
         self._free[: len(free)] = free
         self.count = self.graph.live // 2
