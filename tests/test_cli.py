@@ -143,3 +143,18 @@ def test_the_entry_point_is_installed():
     out = subprocess.run([str(exe), "--help"], capture_output=True, text=True, timeout=60,
                          env=os.environ)
     assert out.returncode == 0 and "compare" in out.stdout
+
+
+@pytest.mark.parametrize("agent", ["sb3-td3", "sb3-sac", "sb3-ddpg"])
+def test_train_sb3_agents_through_the_command_line(tmp_path, agent):
+    # issue 5: SB3's learners in the same loop, memory and run folder; resumable and seeded
+    base = ["train", "--env", "InvertedPendulum-v5", "--agent", agent, "--memory", "gwr",
+            "--runs-dir", str(tmp_path), *FLAGS]
+    first = mapreplay(*base, "--run-name", "a")
+    assert first.returncode == 0, first.stderr
+    again = mapreplay(*base, "--run-name", "b")
+    assert again.returncode == 0, again.stderr
+    assert results(tmp_path / "a") == results(tmp_path / "b")  # same seed, same metrics
+    assert [r["timestep"] for r in read_metrics(tmp_path / "a")] == [0, 100, 200, 300]
+    cfg = json.loads((tmp_path / "a" / "config.json").read_text())["config"]
+    assert cfg["agent"] == agent

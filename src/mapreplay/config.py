@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 MEMORIES = ("gwr", "fifo")
-AGENTS = ("ddpg",)  # issue 5 adds sb3-td3 / sb3-sac / sb3-ddpg; see make_agent in train.py
+AGENTS = ("ddpg", "sb3-ddpg", "sb3-td3", "sb3-sac")  # sb3-*: Stable-Baselines3's, in this loop
 
 # the GWRReplay keyword arguments, in its signature's order, under the same names here
 GWR_KEYS = (
@@ -56,7 +56,8 @@ class TrainConfig:
 
     # --- DDPG (Table 1) ------------------------------------------------------------------
     agent: str = "ddpg"
-    """Agent that learns from the memory (ddpg; more in issue 5)."""
+    """Agent that learns from the memory: ddpg (the paper's, Table 1), or sb3-ddpg / sb3-td3 /
+    sb3-sac (Stable-Baselines3's, with SB3's own networks and learning rates, in this loop)."""
     batch_size: int = 64
     """Transitions per gradient step."""
     discount: float = 0.99
@@ -154,6 +155,11 @@ class TrainConfig:
             raise ValueError(f"memory must be one of {', '.join(MEMORIES)}; got {self.memory!r}")
         if self.agent not in AGENTS:
             raise ValueError(f"agent must be one of {', '.join(AGENTS)}; got {self.agent!r}")
+        if self.agent.startswith("sb3-"):
+            import importlib.util
+
+            if importlib.util.find_spec("stable_baselines3") is None:
+                raise ValueError(f"agent {self.agent} needs Stable-Baselines3: pip install 'mapreplay[sb3]'")
         _in_range("discount", self.discount, 0.0, 1.0)
         _in_range("tau", self.tau, 0.0, 1.0, low_open=True)
         _in_range("expl_noise", self.expl_noise, 0.0, math.inf)

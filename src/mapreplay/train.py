@@ -145,6 +145,11 @@ def make_agent(cfg: TrainConfig, state_dim: int, action_dim: int, low: Any, high
             critic_lr=cfg.critic_lr,
             critic_weight_decay=cfg.critic_weight_decay,
         )
+    if cfg.agent.startswith("sb3-"):  # issue 5: SB3's learner, this loop, memory and run folder
+        from mapreplay.integrations.sb3 import SB3Agent
+
+        return SB3Agent(cfg.agent, state_dim, action_dim, low, high, seed=cfg.seed,
+                        discount=cfg.discount, tau=cfg.tau)
     raise ValueError(f"agent {cfg.agent!r} is not available")
 
 
@@ -350,6 +355,9 @@ class _Run:
                 # with Gaussian noise (std expl_noise * max_action), clipped to the bounds
                 if t < cfg.start_timesteps:
                     action = env.action_space.sample()
+                elif getattr(agent, "samples_actions", False):  # SAC explores with its own policy
+                    with timer("act_s"):
+                        action = agent.select_action(self.state, deterministic=False)
                 else:
                     with timer("act_s"):
                         action = agent.select_action(self.state)

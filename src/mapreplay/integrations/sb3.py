@@ -366,6 +366,7 @@ class SB3Agent:
                  seed: int = 0, discount: float | None = None, tau: float | None = None,
                  learning_rate: float | None = None, device: str = "cpu", **algo_kwargs: Any):
         self.name, cls = _algo_class(algo)
+        self.samples_actions = self.name == "sac"  # the loop adds no Gaussian noise to SAC
         low_ = np.broadcast_to(np.asarray(low, np.float32), (action_dim,)).copy()
         high_ = np.broadcast_to(np.asarray(high, np.float32), (action_dim,)).copy()
         if not (np.isfinite(low_).all() and np.isfinite(high_).all() and (high_ > low_).all()):
