@@ -402,6 +402,7 @@ def test_nbytes_counts_everything():
     arrays = [
         mem._P,
         mem._wT,
+        mem._cnorm,
         mem._h,
         mem._done,
         mem._sqn,
@@ -509,3 +510,21 @@ def test_repr_and_len():
     mem = GWRReplay(3, 1)
     assert len(mem) == 2 and "nodes=2" in repr(mem)
     assert math.isclose(float(mem._h[0]), 1.0)
+
+
+def test_pruned_search_equals_brute_force_on_a_dense_map():
+    # many nodes within the position radius: the context-norm bound does the pruning here
+    rng = np.random.default_rng(3)
+    mem = GWRReplay(4, 1, activation_threshold=0.96, habituation_threshold=1.0, context_depth=4, seed=1)
+    mem._brute_below = 0
+    for _ in range(150):  # short episodes from one start region, as InvertedPendulum's
+        s = rng.uniform(-0.01, 0.01, 4).astype(F32)
+        for _ in range(int(rng.integers(3, 12))):
+            s2 = (s + rng.normal(scale=0.05, size=4)).astype(F32)
+            mem.add(s, [0.0], s2, 1.0, False)
+            s = s2
+    assert len(mem) > 600
+    C = mem._chains[0].context
+    for x in rng.normal(scale=0.05, size=(300, 4)).astype(F32):
+        for ctx in (C, rng.normal(scale=0.05, size=C.shape).astype(F32)):
+            assert mem._bmus(x, ctx) == _top2(mem._dist(x, ctx, slice(0, len(mem))), None)

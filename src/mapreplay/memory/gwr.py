@@ -215,7 +215,16 @@ class GWRReplay:
         """Bytes held: node arrays, both edge structures, sampling indexes, chain states."""
         node = sum(
             a.nbytes
-            for a in (self._P, self._wT, self._h, self._done, self._sqn, self._out_total, self._src_pos)
+            for a in (
+                self._P,
+                self._wT,
+                self._h,
+                self._done,
+                self._sqn,
+                self._cnorm,
+                self._out_total,
+                self._src_pos,
+            )
         )
         chains = sum(
             c.context.nbytes + (c.last.nbytes if c.last is not None else 0) for c in self._chains.values()
@@ -339,7 +348,11 @@ class GWRReplay:
         The position term alone is a lower bound of the distance. One matrix-vector product
         gives ``||x - w_j||^2 - ||x||^2`` for every node; the two best by position give an
         upper bound ``U`` on the second-best distance; only nodes whose position term can be
-        below ``U`` (with a float32 error margin) are measured in full.
+        below ``U`` (with a float32 error margin) remain. Where that leaves many (dense maps,
+        where the context terms dominate), a second bound adds the context terms' reverse
+        triangle inequality ``||C_k - c_{j,k}|| >= | ||C_k|| - ||c_{j,k}|| |`` from stored norms,
+        (tightening ``U`` on the few best by that bound if many remain); only the survivors are
+        measured.
         """
         n = self.n
         if n < self._brute_below:
@@ -360,6 +373,20 @@ class GWRReplay:
         cand = np.flatnonzero(q <= bound)
         if q[j0] > bound or q[j1] > bound:  # cannot happen with the margin above; stay exact anyway
             cand = np.union1d(cand, pair)
+        if self.K and len(cand) > 32:
+            # lb_j = alpha_0 ||x - w_j|| + sum_k alpha_k | ||C_k|| - ||c_{j,k}|| |, shrunk by a
+            # float32 margin so it never exceeds the computed distance
+            pos = np.sqrt(np.maximum(q[cand] + (xx - margin), 0.0))
+            cn = self._cnorm[cand]  # (m, K)
+            Cn = np.sqrt(np.einsum("kd,kd->k", C, C))
+            gap = np.maximum(np.abs(cn - Cn) - 1e-5 * (cn + Cn), 0.0)
+            lb = (self.alpha[0] * pos + gap @ self.alpha[1:]) * (1 - 1e-4)
+            keep = lb <= upper
+            if keep.sum() > 64:  # still many: tighten U on the most promising few, then filter
+                probe = cand[np.sort(np.argpartition(lb, 8)[:8])]
+                upper = min(upper, float(np.partition(self._dist(x, C, probe), 1)[1]))
+                keep = lb <= upper
+            cand = cand[keep]
         return _top2(self._dist(x, C, cand), cand)
 
     # =========================================================================================
@@ -373,6 +400,7 @@ class GWRReplay:
         self._h = np.ones(cap, np.float32)
         self._done = np.zeros(cap, np.float32)
         self._sqn = np.zeros(cap, np.float32)  # ||w_j||^2, for the BMU pre-filter
+        self._cnorm = np.zeros((cap, K), np.float32)  # ||c_{j,k}||, for its second bound
         self._out_total = np.zeros(cap, np.int64)  # sum_i T^C[j, i]
         self._src_pos = np.full(cap, -1, np.int32)  # position in _src_list, -1 if absent
 
@@ -384,7 +412,9 @@ class GWRReplay:
     def _grow_nodes(self) -> None:
         old = len(self._w)
         new = 2 * old
-        keep = {k: getattr(self, k) for k in ("_P", "_h", "_done", "_sqn", "_out_total", "_src_pos")}
+        keep = {
+            k: getattr(self, k) for k in ("_P", "_h", "_done", "_sqn", "_cnorm", "_out_total", "_src_pos")
+        }
         wT = self._wT
         self._alloc_nodes(new)
         for k, arr in keep.items():
@@ -409,12 +439,13 @@ class GWRReplay:
         return r
 
     def _refresh_sqn(self, rows: np.ndarray) -> None:
-        """Positions of ``rows`` changed: update the pre-filter's copy and ``||w||^2``."""
-        w = self._w[rows]
-        self._wT[:, rows] = w.T
-        sq = np.einsum("ij,ij->i", w, w)
-        self._sqn[rows] = sq
-        self._max_sqn = max(self._max_sqn, float(sq.max()))
+        """Rows ``rows`` moved: update the search's position copy, ``||w||^2`` and context norms."""
+        P = self._P[rows]  # (m, K+1, d)
+        self._wT[:, rows] = P[:, 0].T
+        sq = np.einsum("mkd,mkd->mk", P, P)
+        self._sqn[rows] = sq[:, 0]
+        self._cnorm[rows] = np.sqrt(sq[:, 1:])
+        self._max_sqn = max(self._max_sqn, float(sq[:, 0].max()))
 
     def _push_source(self, j: int) -> None:
         self._src_pos[j] = self._n_src
@@ -469,7 +500,7 @@ class GWRReplay:
                 ch.prev = -1  # the chain's next input cannot link to a node that is gone
         last = self.n - 1
         if r != last:  # swap-remove: move the last node into the hole
-            for arr in (self._P, self._h, self._done, self._sqn, self._out_total):
+            for arr in (self._P, self._h, self._done, self._sqn, self._cnorm, self._out_total):
                 arr[r] = arr[last]
             self._wT[:, r] = self._wT[:, last]
             T.move_node(last, r)
