@@ -54,7 +54,7 @@ def test_every_field_has_a_docstring_for_the_help():
         ({"batch_size": 0}, "batch_size must be a positive integer; got 0"),
         ({"seed": -3}, "seed must be a non-negative integer; got -3"),
         ({"memory": "lru"}, "memory must be one of gwr, fifo; got 'lru'"),
-        ({"agent": "sac"}, "agent must be one of ddpg; got 'sac'"),
+        ({"agent": "sac"}, "agent must be one of ddpg, sb3-ddpg, sb3-td3, sb3-sac; got 'sac'"),
         ({"discount": 1.5}, "discount must be in [0, 1]; got 1.5"),
         ({"tau": 0.0}, "tau must be in (0, 1]; got 0.0"),
         ({"actor_lr": -1.0}, "actor_lr must be in (0, inf); got -1.0"),

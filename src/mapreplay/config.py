@@ -56,8 +56,7 @@ class TrainConfig:
 
     # --- DDPG (Table 1) ------------------------------------------------------------------
     agent: str = "ddpg"
-    """Agent that learns from the memory: ddpg (the paper's, Table 1), or sb3-ddpg / sb3-td3 /
-    sb3-sac (Stable-Baselines3's, with SB3's own networks and learning rates, in this loop)."""
+    """Learner: ddpg (the paper's, Table 1) or sb3-ddpg / sb3-td3 / sb3-sac (SB3's, same loop)."""
     batch_size: int = 64
     """Transitions per gradient step."""
     discount: float = 0.99
