@@ -314,6 +314,10 @@ def _demo(args: list[str]) -> int:
         raise UsageError(f"--steps must be a positive integer; got {ns.steps}")
     import gymnasium as gym
 
+    from mapreplay.threads import limit_threads
+
+    limit_threads(1)  # as a training run: one BLAS thread
+
     from mapreplay.config import TrainConfig, env_spaces, make_memory
 
     cfg = TrainConfig(env=ns.env, activation_threshold=ns.activation_threshold, seed=ns.seed)
