@@ -19,7 +19,7 @@ def place(mem: GWRReplay, *positions: list[float]) -> None:
     """Put the two initial nodes where a test wants them (they start at random positions)."""
     for j, p in enumerate(positions):
         mem._P[j, 0] = p
-    mem._refresh_sqn(np.arange(len(positions)))
+    mem._refresh_rows(np.arange(len(positions)))
 
 
 def edges(mem: GWRReplay) -> dict[tuple[int, int], int]:

@@ -292,7 +292,7 @@ class GWRReplay:
             step_n = np.float32(p["eps_n"]) * h[nbrs]
             P[nbrs] += step_n[:, None, None] * (target - P[nbrs])
         moved = np.append(nbrs, b)
-        self._refresh_sqn(moved)
+        self._refresh_rows(moved)
         # habituation: h <- h + tau * kappa * (1 - h) - tau  (tau_B for b, tau_N for neighbours)
         tb, tn, kappa = p["tau_b"], p["tau_n"], p["kappa"]
         h[b] += np.float32(tb * kappa) * (1 - h[b]) - np.float32(tb)
@@ -435,10 +435,10 @@ class GWRReplay:
         self._out_total[r] = 0
         self._src_pos[r] = -1
         self.n += 1
-        self._refresh_sqn(np.array([r]))
+        self._refresh_rows(np.array([r]))
         return r
 
-    def _refresh_sqn(self, rows: np.ndarray) -> None:
+    def _refresh_rows(self, rows: np.ndarray) -> None:
         """Rows ``rows`` moved: update the search's position copy, ``||w||^2`` and context norms."""
         P = self._P[rows]  # (m, K+1, d)
         self._wT[:, rows] = P[:, 0].T
@@ -652,7 +652,7 @@ class GWRReplay:
                 mem._trans_src = np.zeros(trans_cap, np.int32)
                 mem._trans_src[: len(ts)] = ts
             mem._n_trans = n_trans
-            mem._refresh_sqn(np.arange(n))
+            mem._refresh_rows(np.arange(n))
             mem._max_sqn = max(max_sqn, mem._max_sqn)
             mem._chains = {}
             for i, cid in enumerate(arrays["chain_id"].tolist()):
