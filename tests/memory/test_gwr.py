@@ -349,8 +349,9 @@ def test_pruned_search_equals_brute_force():
     # and query by query, with random contexts
     C = rng.normal(size=(4, 5)).astype(F32)
     for x in rng.normal(scale=5, size=(300, 5)).astype(F32):
-        brute = _top2(fast._dist(x, C, slice(0, len(fast))), None)
-        assert fast._bmus(x, C) == brute
+        target = np.concatenate([x[None], C])
+        brute = _top2(fast._dist(target, slice(0, len(fast))), None)
+        assert fast._bmus(target) == brute
 
 
 # ---------------------------------------------------------------------------------------------
@@ -527,4 +528,5 @@ def test_pruned_search_equals_brute_force_on_a_dense_map():
     C = mem._chains[0].context
     for x in rng.normal(scale=0.05, size=(300, 4)).astype(F32):
         for ctx in (C, rng.normal(scale=0.05, size=C.shape).astype(F32)):
-            assert mem._bmus(x, ctx) == _top2(mem._dist(x, ctx, slice(0, len(mem))), None)
+            target = np.concatenate([x[None], ctx])
+            assert mem._bmus(target) == _top2(mem._dist(target, slice(0, len(mem))), None)

@@ -250,7 +250,8 @@ class GWRReplay:
 
     def _input(self, x: np.ndarray, ch: _Chain, link: tuple[np.ndarray, float, float] | None) -> None:
         C = ch.context
-        b, s, dist_b = self._bmus(x, C)  # line 5
+        target = np.concatenate([x[None], C])  # (K+1, d): what w_j, c_{j,1..K} are measured against
+        b, s, dist_b = self._bmus(target)  # line 5
         activation = float(np.exp(-dist_b))  # a_b = exp(-dist)
         h_b = float(self._h[b])
         habituated = h_b < self.h_T if self.params["strict_habituation"] else h_b <= self.h_T
@@ -264,7 +265,7 @@ class GWRReplay:
         else:
             node = b
             self.neighbours.connect(b, s)  # line 11: create or reset (age 0)
-            self._adapt(b, x, C)  # lines 12 and 15
+            self._adapt(b, target)  # lines 12 and 15
             if link is not None:  # line 13, Eq. 1: d_b <- phi * d_t + (1 - phi) * d_b
                 phi = self.params["phi"]
                 self._done[b] = phi * done + (1.0 - phi) * self._done[b]
@@ -279,12 +280,11 @@ class GWRReplay:
                 for j in sorted(lone, reverse=True):  # descending: a swap never moves a pending one
                     self._remove_node(j)
 
-    def _adapt(self, b: int, x: np.ndarray, C: np.ndarray) -> None:
+    def _adapt(self, b: int, target: np.ndarray) -> None:
         """Move the BMU and its neighbours toward the input, then habituate them."""
         p = self.params
         nbrs = self.neighbours.neighbours(b)
-        P, h = self._P, self._h
-        target = np.concatenate([x[None], C])  # rows: x, C_1..C_K
+        P, h = self._P, self._h  # target rows: x, C_1..C_K
         # w_b += eps_B * h_b * (x - w_b);  c_{b,k} += eps_B * h_b * (C_k - c_{b,k})
         P[b] += (np.float32(p["eps_b"]) * h[b]) * (target - P[b])
         # every neighbour n: w_n += eps_N * h_n * (x - w_n), same for its contexts
@@ -333,16 +333,15 @@ class GWRReplay:
     # =========================================================================================
     # best-matching units
 
-    def _dist(self, x: np.ndarray, C: np.ndarray, rows: np.ndarray | slice) -> np.ndarray:
+    def _dist(self, target: np.ndarray, rows: np.ndarray | slice) -> np.ndarray:
         """Gamma-GWR distance of the nodes ``rows``:
         ``alpha_0 ||x - w_j|| + sum_k alpha_k ||C_k - c_{j,k}||`` (Euclidean, not squared)."""
-        target = np.concatenate([x[None], C])  # (K+1, d): x, C_1..C_K
-        diff = self._P[rows] - target
+        diff = self._P[rows] - target  # target: (K+1, d) = x, C_1..C_K
         norms = np.sqrt(np.einsum("mkd,mkd->mk", diff, diff))  # ||x - w_j||, ||C_k - c_{j,k}||
         # a row sum of non-negative terms: never below its position term (the pre-filter's bound)
         return (norms * self.alpha).sum(axis=1)
 
-    def _bmus(self, x: np.ndarray, C: np.ndarray) -> tuple[int, int, float]:
+    def _bmus(self, target: np.ndarray) -> tuple[int, int, float]:
         """Exact BMU and second BMU (ties to the lower index), and the BMU's distance.
 
         The position term alone is a lower bound of the distance. One matrix-vector product
@@ -356,7 +355,8 @@ class GWRReplay:
         """
         n = self.n
         if n < self._brute_below:
-            return _top2(self._dist(x, C, slice(0, n)), None)
+            return _top2(self._dist(target, slice(0, n)), None)
+        x, C = target[0], target[1:]
         q = (np.float32(-2.0) * x) @ self._wT[:, :n]  # -2 x.w_j; matmul takes the strided view as is
         q += self._sqn[:n]
         j0 = int(q.argmin())
@@ -365,7 +365,7 @@ class GWRReplay:
         j1 = int(q.argmin())
         q[j0] = q0
         pair = np.array(sorted((j0, j1)))
-        upper = float(self._dist(x, C, pair).max())
+        upper = float(self._dist(target, pair).max())
         xx = float(np.dot(x.astype(np.float64), x))
         radius = upper / float(self.alpha[0])
         margin = 16 * (self.state_dim + 4) * _U32 * (self._max_sqn + xx) + 1e-30
@@ -384,10 +384,10 @@ class GWRReplay:
             keep = lb <= upper
             if keep.sum() > 64:  # still many: tighten U on the most promising few, then filter
                 probe = cand[np.sort(np.argpartition(lb, 8)[:8])]
-                upper = min(upper, float(np.partition(self._dist(x, C, probe), 1)[1]))
+                upper = min(upper, float(np.partition(self._dist(target, probe), 1)[1]))
                 keep = lb <= upper
             cand = cand[keep]
-        return _top2(self._dist(x, C, cand), cand)
+        return _top2(self._dist(target, cand), cand)
 
     # =========================================================================================
     # node storage
