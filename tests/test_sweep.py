@@ -279,3 +279,73 @@ def test_without_ray_the_error_says_what_to_install(
     cfg.write_text(TINY)
     assert sw.main([str(cfg), "--storage", str(tmp_path)]) == 2
     assert "pip install 'mapreplay[sweep]'" in capsys.readouterr().err
+
+
+LONG = """
+name = "long"
+seeds = [0, 1]
+
+[base]
+env = "InvertedPendulum-v5"
+max_timesteps = 50_000
+start_timesteps = 100
+eval_freq = 10_000
+eval_episodes = 1
+batch_size = 16
+checkpoint_every = 200
+habituation_threshold = 1.0
+
+[[settings]]
+name = "a"
+activation_threshold = 0.9
+"""
+
+
+def _alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+        return True
+    except ProcessLookupError:
+        return False
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["sigterm", "sigkill"])
+def test_a_stopped_local_sweep_leaves_no_worker_training(tmp_path: Path, sig: signal.Signals) -> None:
+    """The signal goes to the sweep process alone (not, as a terminal's Ctrl-C, to its group): its
+    worker processes must checkpoint and stop all the same, never train on unwatched (two
+    processes on one run folder would interleave its rows)."""
+    cfg = tmp_path / "long.toml"
+    cfg.write_text(LONG)
+    storage = tmp_path / "sweeps"
+    runs = [storage / "long" / "a" / f"InvertedPendulum-v5__gwr__{s}" for s in (0, 1)]
+    cmd = [sys.executable, "-m", "mapreplay.sweep", str(cfg), "--storage", str(storage),
+           "--local", "--num-cpus", "2"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)  # fmt: skip
+
+    def checkpointed() -> bool:
+        try:
+            return all(read_json(r / "state.json").get("checkpoint") for r in runs)
+        except (OSError, ValueError):
+            return False
+
+    try:
+        _wait_for(checkpointed, 120, proc)
+        proc.send_signal(sig)
+        rc = proc.wait(timeout=60)
+        end = time.monotonic() + 60
+        while _alive(proc.pid) and time.monotonic() < end:  # the workers, on their own
+            time.sleep(0.2)
+        assert not _alive(proc.pid), "a worker went on training after the sweep was stopped"
+    finally:
+        if _alive(proc.pid):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert rc == (130 if sig == signal.SIGTERM else -signal.SIGKILL)
+    for r in runs:
+        state = read_json(r / "state.json")
+        assert state["status"] == "interrupted" and 0 < state["timestep"] < 50_000, state
+    # the same command picks them up (shown by a dry run; the Ray test runs a resume through)
+    dry = subprocess.run([*cmd, "--dry-run"], capture_output=True, text=True, timeout=120)
+    assert dry.returncode == 0, dry.stderr
+    assert dry.stdout.count("continues from checkpoint-") == 2, dry.stdout

@@ -3,6 +3,9 @@
 import csv
 import dataclasses
 import json
+import os
+import signal
+import time
 
 import numpy as np
 import pytest
@@ -43,7 +46,7 @@ def test_run_folder(runs, memory):
     run = runs[memory]
     assert run.name.startswith(f"InvertedPendulum-v5__{memory}__0__")
     assert {p.name for p in run.iterdir()} == {
-        "config.json", "metrics.csv", "state.json", "summary.json", "agent.pt", "memory.npz"}
+        "config.json", "metrics.csv", "state.json", "summary.json", "agent.pt", "memory.npz", ".lock"}
     with open(run / "metrics.csv") as fh:
         header = next(csv.reader(fh))
     assert tuple(header[:7]) == METRIC_COLUMNS == (
@@ -164,3 +167,66 @@ def test_run_dir_argument_and_no_checkpoint_restarts(tmp_path):
     (run / "state.json").write_text(json.dumps({"status": "running", "checkpoint": None}))
     before = results(run)
     assert resume(run) == run and results(run) == before
+
+
+# ------------------------------------------------------------------------------------------------
+# one process per run folder; SIGTERM stops like Ctrl-C
+
+
+def test_a_run_folder_being_trained_is_refused_and_left_alone(tmp_path):
+    from mapreplay.runlock import RunLockedError, run_lock
+
+    run = tmp_path / "busy"
+    run.mkdir()
+    with run_lock(run):  # as another process training it would
+        with pytest.raises(RunLockedError, match=rf"being trained by another process \(pid {os.getpid()} "):
+            train(small(tmp_path, "fifo"), run)
+        assert [p.name for p in run.iterdir()] == [".lock"]  # nothing written
+    # free again: the same call trains
+    assert train(small(tmp_path, "fifo", max_timesteps=160, start_timesteps=160), run) == run
+    assert read_metrics(run)[-1]["timestep"] == 160
+
+
+def test_the_lock_is_exclusive_and_released(tmp_path):
+    from mapreplay.runlock import RunLockedError, run_lock
+
+    with run_lock(tmp_path):
+        with pytest.raises(RunLockedError), run_lock(tmp_path):
+            pass
+    with run_lock(tmp_path):  # released by the first
+        assert (tmp_path / ".lock").read_text().startswith(f"pid {os.getpid()} on ")
+
+
+def test_a_fresh_start_never_overwrites_a_run_that_appeared_meanwhile(runs):
+    from mapreplay.runlock import RunLockedError
+
+    run = runs["fifo"]
+    before = (run / "metrics.csv").read_text()
+    with pytest.raises(RunLockedError, match="already holds a run"):
+        _Run(small(run.parent, "fifo"), run, resume=False).run()
+    assert (run / "metrics.csv").read_text() == before
+
+
+def test_sigterm_asks_for_a_checkpoint_and_never_escalates():
+    from mapreplay.train import _StopFlag
+
+    with _StopFlag() as stop:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)  # the handler runs in this (the main) thread
+        assert stop.set
+        os.kill(os.getpid(), signal.SIGTERM)  # a second SIGTERM: still just the flag
+        time.sleep(0.05)
+        with pytest.raises(KeyboardInterrupt):  # a second Ctrl-C stops at once
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+def test_training_interrupted_survives_pickling(tmp_path):
+    import pickle
+
+    from mapreplay.train import TrainingInterrupted
+
+    exc = pickle.loads(pickle.dumps(TrainingInterrupted(tmp_path, 1200)))
+    assert (type(exc), exc.run_dir, exc.timestep) == (TrainingInterrupted, tmp_path, 1200)
+    assert str(exc) == f"interrupted at step 1200; checkpoint saved in {tmp_path}"

@@ -51,10 +51,12 @@ import math
 import os
 import re
 import shutil
+import signal
 import sys
+import threading
 import time
 import tomllib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -351,6 +353,19 @@ def execute_trial(payload: dict[str, Any]) -> dict[str, Any]:
     """Run one trial to its end and return its final figures. ``payload``: ``config``,
     ``run_dir``, ``meta`` and ``runner`` (``module:function``, called ``fn(config, run_dir)``)."""
     run_dir = Path(payload["run_dir"])
+    _IN_TRIAL["now"] = True
+    try:
+        return _execute_trial(payload, run_dir)
+    finally:
+        _IN_TRIAL["now"] = False
+
+
+# a local worker's parent-watch waits for its trial to stop (a plain dict: Ray pickles this
+# module's functions with their globals when it runs as __main__)
+_IN_TRIAL = {"now": False}
+
+
+def _execute_trial(payload: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     if not is_complete(run_dir):
         try:
             import torch
@@ -525,7 +540,9 @@ class LocalBackend:
         from concurrent.futures import ProcessPoolExecutor
 
         ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(self.num_cpus, mp_context=ctx) as pool:
+        pool = ProcessPoolExecutor(self.num_cpus, mp_context=ctx, initializer=_watch_parent,
+                                   initargs=(os.getpid(),))  # fmt: skip
+        with _sigterm_as_interrupt(), pool:
             futures = {pool.submit(execute_trial, p): p["id"] for p in payloads}
             try:
                 for fut, tid in futures.items():
@@ -536,8 +553,45 @@ class LocalBackend:
                         out.failed[tid] = f"{type(exc).__name__}: {exc}".splitlines()[0]
             except KeyboardInterrupt:
                 out.interrupted = True
-                pool.shutdown(cancel_futures=True)
+                # a Ctrl-C at a terminal reached the workers too; a signal sent to this process
+                # alone did not: pass it on, so that every running trial checkpoints and stops
+                for proc in list(getattr(pool, "_processes", {}).values()):
+                    with contextlib.suppress(OSError):
+                        os.kill(proc.pid, signal.SIGTERM)
+                pool.shutdown(wait=True, cancel_futures=True)
         return out
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM to the sweep is a Ctrl-C: its trials checkpoint and stop, none goes on alone."""
+
+    def handle(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, handle)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _watch_parent(parent: int, every_s: float = 1.0) -> None:
+    """In a local worker: when the sweep process is gone (killed with SIGKILL, say), SIGTERM this
+    worker, so that its trial checkpoints and stops instead of training on unwatched."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(every_s)
+        os.kill(os.getpid(), signal.SIGTERM)  # kills an idle worker; a trial checkpoints first
+        while _IN_TRIAL["now"]:
+            time.sleep(0.1)
+        os._exit(1)  # nothing left to report to: leave, rather than wait for work that never comes
+
+    threading.Thread(target=watch, name="mapreplay-watch-parent", daemon=True).start()
 
 
 # ---------------------------------------------------------------------------------------------

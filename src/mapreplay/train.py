@@ -11,7 +11,11 @@ The run folder ``{runs_dir}/{env}__{memory}__{seed}__{time}/`` holds
 - ``state.json``    ``running`` / ``interrupted`` / ``finished``, and the current checkpoint;
 - ``checkpoint-NNNNNNNNN/`` the latest checkpoint (agent + optimisers + torch RNG, the memory
   in its own file format, the loop's position, RNG states and the current episode);
-- at the end ``agent.pt`` (networks and optimisers), ``memory.npz`` and ``summary.json``.
+- at the end ``agent.pt`` (networks and optimisers), ``memory.npz`` and ``summary.json``;
+- ``.lock``         held while a process trains the folder (:mod:`mapreplay.runlock`): a second
+  process on the same folder stops with :class:`~mapreplay.runlock.RunLockedError`.
+
+SIGTERM (a cluster scheduler's, or a sweep being stopped) is handled like a first Ctrl-C.
 
 A checkpoint restores the training environment without pickling it: it keeps the state of the
 environment's generator from before the episode's reset and the actions taken since, and replays
@@ -40,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from mapreplay.config import NON_RESULT_KEYS, TrainConfig, check_spaces, make_memory
+from mapreplay.runlock import LOCK_FILE, RunLockedError, run_lock
 from mapreplay.threads import limit_threads
 
 METRIC_COLUMNS = (
@@ -68,6 +73,9 @@ class TrainingInterrupted(KeyboardInterrupt):
     def __init__(self, run_dir: Path, timestep: int):
         super().__init__(f"interrupted at step {timestep}; checkpoint saved in {run_dir}")
         self.run_dir, self.timestep = run_dir, timestep
+
+    def __reduce__(self) -> tuple[Any, ...]:  # so that it crosses a process boundary intact
+        return (type(self), (self.run_dir, self.timestep))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -167,8 +175,8 @@ def _new_run_dir(cfg: TrainConfig, run_dir: str | os.PathLike[str] | None) -> Pa
             path.mkdir()
             return path
         except FileExistsError:
-            if cfg.run_name is not None and not any(path.iterdir()):
-                return path  # an empty folder named on purpose
+            if cfg.run_name is not None and all(p.name == LOCK_FILE for p in path.iterdir()):
+                return path  # an empty folder named on purpose (or one a failed start left)
     raise ValueError(f"cannot create a run folder for {name!r} in {str(base)!r}")
 
 
@@ -226,27 +234,33 @@ class _Timer:
 
 
 class _StopFlag:
-    """First Ctrl-C: finish the current step, checkpoint, stop. Second: stop at once."""
+    """First Ctrl-C (SIGINT) or SIGTERM (a scheduler's, a sweep's): finish the current step,
+    checkpoint, stop. A second Ctrl-C stops at once; a second SIGTERM changes nothing (a sweep
+    passes one on to workers that the terminal's Ctrl-C already reached)."""
 
     def __init__(self) -> None:
         self.set = False
-        self._old: Any = None
+        self._old: dict[int, Any] = {}
 
     def __enter__(self) -> _StopFlag:
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handle)
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
         return self
 
     def _handle(self, signum: int, frame: Any) -> None:
         if self.set:
-            raise KeyboardInterrupt
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            return
         self.set = True
-        print("\nmapreplay: Ctrl-C: saving a checkpoint (Ctrl-C again to stop at once)",
+        what = "Ctrl-C" if signum == signal.SIGINT else "SIGTERM"
+        print(f"\nmapreplay: {what}: saving a checkpoint (Ctrl-C again to stop at once)",
               file=sys.stderr, flush=True)
 
     def __exit__(self, *exc: Any) -> None:
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
 
 
 class _Run:
@@ -311,6 +325,14 @@ class _Run:
     # ------------------------------------------------------------------------------ the loop
 
     def run(self) -> Path:
+        with run_lock(self.run_dir):  # one process per run folder, or their rows interleave
+            return self._run_locked()
+
+    def _run_locked(self) -> Path:
+        if not self.resume and (self.run_dir / CONFIG_FILE).exists():
+            raise RunLockedError(  # another process started a run here since train() looked
+                f"{str(self.run_dir)!r} already holds a run; continue it with resume()"
+            )
         self._setup()
         try:
             if self.resume:
@@ -579,6 +601,7 @@ class _Run:
 
         torch.save(self.agent.state_dict(), self.run_dir / "agent.pt")
         self.memory.save(self.run_dir / "memory.npz")
+        self._write_metrics()  # the file as the rows say, whatever was appended to it
         returns = [r["eval_return_mean"] for r in self.rows]
         last = self.rows[-1]
         summary = {
