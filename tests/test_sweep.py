@@ -205,11 +205,22 @@ def ray_session() -> Iterator[None]:
     """One local Ray for the module (start-up is slow), with a short temp dir of its own."""
     ray = pytest.importorskip("ray")
     temp = sw.ray_temp_dir(Path(f"test-sweep-{os.getpid()}"))
+    old = os.environ.get(RAY_NICE)
+    os.environ[RAY_NICE] = "0"
     ray.init(address="local", num_cpus=2, _temp_dir=str(temp), include_dashboard=False,
              log_to_driver=False)  # fmt: skip
     yield
     ray.shutdown()
+    if old is None:
+        os.environ.pop(RAY_NICE)
+    else:
+        os.environ[RAY_NICE] = old
     shutil.rmtree(temp, ignore_errors=True)
+
+
+# Ray runs its workers at niceness 15; on a machine busy with anything else the trials would then
+# crawl (9 minutes instead of seconds for this module's tiny sweep)
+RAY_NICE = "RAY_worker_niceness"
 
 
 def _wait_for(cond: Any, timeout: float, proc: subprocess.Popen[bytes]) -> None:
@@ -235,7 +246,7 @@ def test_ray_sweep_stopped_and_resumed(tmp_path: Path, ray_session: None) -> Non
     cmd = [sys.executable, "-m", "mapreplay.sweep", str(cfg), "--storage", str(storage),
            "--num-cpus", "1", "--quiet"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            start_new_session=True)  # fmt: skip
+                            start_new_session=True, env=os.environ | {RAY_NICE: "0"})  # fmt: skip
 
     def checkpointed() -> bool:
         try:

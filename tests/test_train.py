@@ -210,6 +210,7 @@ def test_a_fresh_start_never_overwrites_a_run_that_appeared_meanwhile(runs):
 def test_sigterm_asks_for_a_checkpoint_and_never_escalates():
     from mapreplay.train import _StopFlag
 
+    before = signal.getsignal(signal.SIGTERM)  # SIG_DFL, or Ray's if a test started one here
     with _StopFlag() as stop:
         os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(0.05)  # the handler runs in this (the main) thread
@@ -219,7 +220,7 @@ def test_sigterm_asks_for_a_checkpoint_and_never_escalates():
         with pytest.raises(KeyboardInterrupt):  # a second Ctrl-C stops at once
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.05)
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    assert signal.getsignal(signal.SIGTERM) is before  # put back
 
 
 def test_training_interrupted_survives_pickling(tmp_path):
