@@ -108,6 +108,34 @@ def check_dim(name: str, value: Any) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# growth: every array that grows (node tables, edge arenas, FIFO rows) grows by this factor
+
+GROWTH = 1.25  # right after a grow 1/5 of the array is unused, about 1/10 on average (doubling: 1/4)
+
+
+def grown(capacity: int, need: int) -> int:
+    """The capacity to grow an array of ``capacity`` items to so that it holds ``need``:
+    ``capacity`` times :data:`GROWTH` (at least one more) until it is enough. Appends stay
+    amortised O(1): each grow copies the array, and the next one is a fixed fraction away."""
+    new = max(int(capacity), 1)
+    while new < need:
+        new = max(new + 1, int(new * GROWTH))
+    return new
+
+
+def check_format_version(path: Any, meta: dict[str, Any], kind: str, current: int) -> int:
+    """The file's format version, if this code reads it (1 to ``current``); else
+    ``MemoryFileError`` naming both versions."""
+    version = meta.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version <= current:
+        raise MemoryFileError(
+            f"{str(path)!r} is a {kind} file of format version {version!r}; this version of "
+            f"mapreplay reads format versions 1 to {current} (a newer mapreplay wrote it?)"
+        )
+    return version
+
+
+# ---------------------------------------------------------------------------------------------
 # random-generator state as JSON (PCG64 holds 128-bit integers, too wide for an int64 array)
 
 
