@@ -1,10 +1,14 @@
-"""Sparse per-node edge lists for the map: each node owns a slab (a short contiguous run) of an
-arena of edge slots, CSR with slack. Memory grows with the number of edges, never N x N.
+"""Sparse per-node edge lists for the map's temporal edges: each node owns a slab (a short
+contiguous run) of an arena of edge slots, CSR with slack. Memory grows with the number of
+edges, never N x N.
 
-A slab that fills up moves to the end of the arena at twice its size; the arena is compacted
-when the dead slots it leaves behind outnumber the live ones, so the arena stays O(edges).
-Edges leaving node ``i`` are ``nbr[start[i] : start[i] + deg[i]]``, which is what makes
-vectorised sampling of a successor cheap (see ``GWRReplay.sample``).
+A slab that fills up moves to the end of the arena at 1.5 times its size (a first slab holds one
+edge: on most maps most nodes have one successor); the arena is compacted when the dead slots
+that moves leave behind reach an eighth of the live ones, and otherwise grows by
+:data:`~mapreplay.memory.base.GROWTH`, so it stays close to the number of edges. Edges leaving
+node ``i`` are ``nbr[start[i] : start[i] + deg[i]]``, in the order they were added (a removal
+moves the slab's last edge into the hole): that order is what vectorised successor sampling
+reads (see ``GWRReplay.sample``), so moves and compactions keep it.
 """
 
 from __future__ import annotations
@@ -13,7 +17,14 @@ from typing import Any
 
 import numpy as np
 
-_MIN_SLAB = 2
+from mapreplay.memory.base import grown
+
+_MIN_SLAB = 1
+_DEAD_FRACTION = 8  # compact when dead slots >= live / 8 (each compaction copies the arena once)
+
+
+def _next_slab(cap: int) -> int:
+    return max(_MIN_SLAB, cap + 1, (3 * cap + 1) // 2)
 
 
 class SlabGraph:
@@ -28,10 +39,10 @@ class SlabGraph:
         self,
         payload: dict[str, tuple[Any, tuple[int, ...]]],
         node_capacity: int = 16,
-        arena_capacity: int = 64,
+        arena_capacity: int = 16,
     ):
         self._spec = payload
-        self.start = np.zeros(node_capacity, np.int64)
+        self.start = np.zeros(node_capacity, np.int32)  # int32: an arena holds < 2**31 slots
         self.deg = np.zeros(node_capacity, np.int32)
         self.cap = np.zeros(node_capacity, np.int32)
         self.nbr = np.full(arena_capacity, -1, np.int32)
@@ -41,6 +52,11 @@ class SlabGraph:
 
     # -- sizes -------------------------------------------------------------------------------
     @property
+    def slot_nbytes(self) -> int:
+        """Bytes of one arena slot (target id and payload)."""
+        return self.nbr.itemsize + sum(a.itemsize * int(np.prod(a.shape[1:])) for a in self.data.values())
+
+    @property
     def nbytes(self) -> int:
         return (
             self.start.nbytes
@@ -49,6 +65,13 @@ class SlabGraph:
             + self.nbr.nbytes
             + sum(a.nbytes for a in self.data.values())
         )
+
+    def used_nbytes(self, n: int) -> int:
+        """Bytes that hold something: the first ``n`` nodes' slab entries and the live edges.
+        The rest of :attr:`nbytes` is unused capacity (spare node entries, slack in slabs,
+        dead slots and the arena's free tail)."""
+        per_node = self.start.itemsize + self.deg.itemsize + self.cap.itemsize
+        return n * per_node + self.live * self.slot_nbytes
 
     def grow_nodes(self, capacity: int) -> None:
         """Make room for node ids below ``capacity``."""
@@ -70,8 +93,11 @@ class SlabGraph:
             new[: self.used] = arr[: self.used]
             self.data[k] = new
 
-    def compact(self) -> None:
-        """Pack every slab at the front of the arena (keeping each slab's order and slack)."""
+    def compact(self, tight: bool = False) -> None:
+        """Pack every slab at the front of the arena, keeping each slab's order (and its slack,
+        unless ``tight``: then each slab is cut to its edges). The arena keeps its size."""
+        if tight:
+            self.cap[:] = self.deg
         caps = self.cap.astype(np.int64)
         new_start = np.concatenate(([0], np.cumsum(caps)[:-1]))
         src, offset = self.live_slots()
@@ -85,7 +111,7 @@ class SlabGraph:
             new = np.zeros((size, *arr.shape[1:]), arr.dtype)
             new[dst] = arr[src]
             self.data[k] = new
-        self.start = new_start.astype(np.int64)
+        self.start = new_start.astype(np.int32)
         self.used = need
 
     # -- queries -----------------------------------------------------------------------------
@@ -94,7 +120,7 @@ class SlabGraph:
         offset inside its slab."""
         degs = self.deg.astype(np.int64)
         offset = np.arange(int(degs.sum())) - np.repeat(np.cumsum(degs) - degs, degs)
-        return np.repeat(self.start, degs) + offset, offset
+        return np.repeat(self.start.astype(np.int64), degs) + offset, offset
 
     def sources(self) -> np.ndarray:
         """The source node of every edge, aligned with :meth:`live_slots`."""
@@ -124,7 +150,7 @@ class SlabGraph:
         ``self.data`` only after this call."""
         deg, cap = int(self.deg[i]), int(self.cap[i])
         if deg == cap:
-            self._move_slab(i, max(_MIN_SLAB, 2 * cap))
+            self._move_slab(i, _next_slab(cap))
         slot = int(self.start[i]) + deg
         self.nbr[slot] = j
         for name, arr in self.data.items():
@@ -134,17 +160,24 @@ class SlabGraph:
         return slot
 
     def _move_slab(self, i: int, new_cap: int) -> None:
+        old, deg, cap = int(self.start[i]), int(self.deg[i]), int(self.cap[i])
+        if old + cap == self.used and self.used - cap + new_cap <= len(self.nbr):
+            # the slab is the arena's last: it grows in place
+            self.cap[i] = new_cap
+            self.used += new_cap - cap
+            return
         if self.used + new_cap > len(self.nbr):
-            if (self.used - self.live) > self.live:  # mostly dead slots: pack first
+            if _DEAD_FRACTION * (self.used - self.live) >= self.live:  # enough dead slots: pack
                 self.compact()
+                old = int(self.start[i])
             if self.used + new_cap > len(self.nbr):
-                self._grow_arena(max(2 * len(self.nbr), self.used + new_cap))
-        old, deg = int(self.start[i]), int(self.deg[i])
+                self._grow_arena(grown(len(self.nbr), self.used + new_cap))
         new = self.used
         if deg:
             self.nbr[new : new + deg] = self.nbr[old : old + deg]
             for arr in self.data.values():
                 arr[new : new + deg] = arr[old : old + deg]
+        self.nbr[old : old + cap] = -1
         self.start[i], self.cap[i] = new, new_cap
         self.used += new_cap
 
@@ -191,18 +224,20 @@ class SlabGraph:
             out[f"{prefix}{k}"] = arr[: self.used].copy()
         return out
 
-    def restore(self, prefix: str, arrays: dict[str, np.ndarray], n: int) -> None:
+    def restore(self, prefix: str, arrays: dict[str, np.ndarray], n: int, node_capacity: int) -> None:
         """Inverse of :meth:`state`; raises ``ValueError`` on inconsistent arrays."""
-        start = arrays[f"{prefix}start"].astype(np.int64)
-        deg = arrays[f"{prefix}deg"].astype(np.int32)
-        cap = arrays[f"{prefix}cap"].astype(np.int32)
-        nbr = arrays[f"{prefix}nbr"].astype(np.int32)
+        start = arrays[f"{prefix}start"]
+        deg = arrays[f"{prefix}deg"].astype(np.int64)
+        cap = arrays[f"{prefix}cap"].astype(np.int64)
+        nbr = arrays[f"{prefix}nbr"]
         used = len(nbr)
         arena = int(arrays[f"{prefix}arena"])
         if not (start.shape == deg.shape == cap.shape == (n,)):
             raise ValueError(f"edge tables {prefix!r} do not match {n} nodes")
+        start = start.astype(np.int64)
         if (
             arena < used
+            or arena >= 2**31
             or (deg < 0).any()
             or (deg > cap).any()
             or (start < 0).any()
@@ -212,10 +247,9 @@ class SlabGraph:
         for k, (_, shape) in self._spec.items():
             if arrays[f"{prefix}{k}"].shape != (used, *shape):
                 raise ValueError(f"edge payload {prefix}{k} has the wrong shape")
-        self.grow_nodes(max(n, len(self.start)))
-        self.start[:] = 0
-        self.deg[:] = 0
-        self.cap[:] = 0
+        self.start = np.zeros(node_capacity, np.int32)
+        self.deg = np.zeros(node_capacity, np.int32)
+        self.cap = np.zeros(node_capacity, np.int32)
         self.start[:n], self.deg[:n], self.cap[:n] = start, deg, cap
         self.used = 0
         self._grow_arena(arena)

@@ -5,9 +5,13 @@ the actions and rewards between consecutive states live on directed temporal edg
 draws a node and one of its successors. Equation numbers refer to the paper; where the paper
 is vague, ``docs/algorithm.md`` (from ``gwr-r-notes.md``) says what is done and why.
 
-Storage is preallocated float32 arrays that double when full; both edge kinds are sparse
-(:mod:`mapreplay.memory.edges`). The best-matching-unit search is exact but reads the context
-vectors only of the few nodes whose position term alone does not already rule them out.
+Storage is preallocated arrays that grow by :data:`~mapreplay.memory.base.GROWTH`: positions
+``(N, d)`` float32, contexts ``(N, K, d)`` in ``context_dtype`` (float16 halves them; they only
+steer the BMU search), a few float32/int32 scalars per node; temporal edges are slabs
+(:mod:`~mapreplay.memory.edges`), neighbourhood edges linked records
+(:mod:`~mapreplay.memory.neighbours`). ``memory_report()`` gives every byte by part. The
+best-matching-unit search is exact over the stored values but reads the context vectors only of
+the few nodes whose position term alone does not already rule them out.
 """
 
 from __future__ import annotations
@@ -24,8 +28,10 @@ from mapreplay.memory.base import (
     check_batch_size,
     check_dim,
     check_done,
+    check_format_version,
     check_scalar,
     check_vector,
+    grown,
     load_npz,
     require_arrays,
     rng_from_json,
@@ -37,8 +43,17 @@ from mapreplay.memory.neighbours import NeighbourEdges
 
 Sampling = Literal["uniform-node", "edge-count"]
 SAMPLING_MODES = ("uniform-node", "edge-count")
+ContextDtype = Literal["float16", "float32"]
+CONTEXT_DTYPES = ("float16", "float32")
+FORMAT_VERSION = 2  # 1: positions and contexts in one float32 table, slab neighbour edges
+# float16 holds +-65504; a context is a convex combination of inputs (and of the first two
+# nodes, in [0, 1)), so inputs within this bound keep every context finite
+FLOAT16_STATE_LIMIT = 65000.0
 
 _U32 = 2.0**-24  # float32 unit roundoff, for the error margin of the position pre-filter
+_FIRST_CAPACITY = 64
+# every per-node array, one row per node (grown, copied and swap-removed together)
+_NODE_ARRAYS = ("_w", "_ctx", "_h", "_done", "_sqn", "_cnorm", "_src_list")
 
 
 @dataclass
@@ -80,6 +95,7 @@ class GWRReplay:
         remove_isolated_nodes: bool = False,
         sampling: Sampling = "uniform-node",
         strict_habituation: bool = False,
+        context_dtype: ContextDtype = "float32",
         seed: int | None = 0,
     ):
         self.state_dim = check_dim("state_dim", state_dim)
@@ -99,8 +115,10 @@ class GWRReplay:
             remove_isolated_nodes=remove_isolated_nodes,
             sampling=sampling,
             strict_habituation=strict_habituation,
+            context_dtype=context_dtype,
         )
         p = self.params
+        self._ctx_dtype = np.dtype(p["context_dtype"])
         self.a_T, self.h_T = p["activation_threshold"], p["habituation_threshold"]
         self.K: int = p["context_depth"]
         # Gamma-GWR context weights: alpha_k = e^{-k} / sum_{i=0..K} e^{-i}
@@ -109,15 +127,14 @@ class GWRReplay:
 
         self.rng = np.random.default_rng(seed)
         self.n = 0
-        self._alloc_nodes(64)
+        self._alloc_nodes(_FIRST_CAPACITY)
         self.temporal = SlabGraph(
             {"count": (np.int32, ()), "action": (np.float32, (self.action_dim,)), "reward": (np.float32, ())},
-            node_capacity=64,
+            node_capacity=_FIRST_CAPACITY,
         )
-        self.neighbours = NeighbourEdges(node_capacity=64)
-        self._src_list = np.zeros(64, np.int32)  # nodes with an outgoing temporal edge
-        self._n_src = 0
-        self._trans_src = np.zeros(64 if p["sampling"] == "edge-count" else 0, np.int32)
+        self.neighbours = NeighbourEdges(node_capacity=_FIRST_CAPACITY)
+        self._n_src = 0  # _src_list[:_n_src]: the nodes with an outgoing temporal edge
+        self._trans_src = np.zeros(_FIRST_CAPACITY if p["sampling"] == "edge-count" else 0, np.int32)
         self._n_trans = 0  # linked transitions (= sum of T^C)
         self._chains: dict[int, _Chain] = {}
         self._max_sqn = 0.0
@@ -147,6 +164,13 @@ class GWRReplay:
         s2 = check_vector("next_state", next_state, self.state_dim)
         r = check_scalar("reward", reward)
         d = check_done(done)
+        if self._ctx_dtype == np.float16:
+            for name, v in (("state", s), ("next_state", s2)):
+                if np.abs(v).max() > FLOAT16_STATE_LIMIT:
+                    raise ValueError(
+                        f"{name} has a value beyond +-{FLOAT16_STATE_LIMIT:g}, which float16 contexts "
+                        f"cannot hold; scale the observations or use context_dtype='float32'"
+                    )
         ch = self._chain(chain)
         if ch.last is None or not np.array_equal(ch.last, s):
             self._input(s, ch, None)  # Algorithm 1 line 17: an episode's first state, unlinked
@@ -212,30 +236,51 @@ class GWRReplay:
 
     @property
     def nbytes(self) -> int:
-        """Bytes held: node arrays, both edge structures, sampling indexes, chain states."""
-        node = sum(
-            a.nbytes
-            for a in (
-                self._P,
-                self._wT,
-                self._h,
-                self._done,
-                self._sqn,
-                self._cnorm,
-                self._out_total,
-                self._src_pos,
-            )
-        )
-        chains = sum(
-            c.context.nbytes + (c.last.nbytes if c.last is not None else 0) for c in self._chains.values()
-        )
+        """Bytes held: node arrays, both edge structures, sampling indexes, chain states
+        (allocated capacity included; :meth:`memory_report` splits them by part)."""
         return (
-            node
+            sum(getattr(self, k).nbytes for k in _NODE_ARRAYS)
             + self.temporal.nbytes
             + self.neighbours.nbytes
-            + self._src_list.nbytes
             + self._trans_src.nbytes
-            + chains
+            + self._chain_nbytes()
+        )
+
+    def memory_report(self) -> dict[str, int]:
+        """Bytes by part, summing exactly to :attr:`nbytes`: what the ``n`` nodes and the live
+        edges hold, and the allocated capacity not (yet) holding anything."""
+        n, K, d = self.n, self.K, self.state_dim
+        ctx_item = self._ctx_dtype.itemsize
+        f32 = 4
+        report = {
+            "positions": n * d * f32,
+            "contexts": n * K * d * ctx_item,
+            "node scalars": n * 2 * f32,  # habituation h, done estimate d
+            "temporal edges": self.temporal.used_nbytes(n),
+            "neighbourhood edges": self.neighbours.used_nbytes(n),
+            # ||w||^2 and context norms (BMU search); the source list and, for edge-count
+            # sampling, one entry per linked transition
+            "search and sampling indexes": n * (1 + K) * f32 + self._n_src * 4 + self._n_trans * 4
+            * (self.params["sampling"] == "edge-count"),
+            "chains": self._chain_nbytes(),
+        }
+        T, nb = self.temporal, self.neighbours
+        cap = len(self._h)
+        per_node = d * f32 + K * d * ctx_item + 2 * f32 + (1 + K) * f32
+        report["unused capacity"] = (
+            (cap - n) * per_node
+            + (cap - self._n_src) * 4  # source list
+            + (len(T.start) - n) * 12
+            + (len(T.nbr) - T.live) * T.slot_nbytes  # slack in slabs, dead slots, the free tail
+            + (len(nb.head) - n) * 4
+            + (len(nb.age) - nb.count) * 20  # free and not yet used edge records
+            + (len(self._trans_src) - self._n_trans * (self.params["sampling"] == "edge-count")) * 4
+        )
+        return report
+
+    def _chain_nbytes(self) -> int:
+        return sum(
+            c.context.nbytes + (c.last.nbytes if c.last is not None else 0) for c in self._chains.values()
         )
 
     @property
@@ -284,13 +329,18 @@ class GWRReplay:
         """Move the BMU and its neighbours toward the input, then habituate them."""
         p = self.params
         nbrs = self.neighbours.neighbours(b)
-        P, h = self._P, self._h  # target rows: x, C_1..C_K
+        w, ctx, h = self._w, self._ctx, self._h
+        x, C = target[0], target[1:]
         # w_b += eps_B * h_b * (x - w_b);  c_{b,k} += eps_B * h_b * (C_k - c_{b,k})
-        P[b] += (np.float32(p["eps_b"]) * h[b]) * (target - P[b])
+        # (float32 arithmetic; a float16 context is rounded once, when stored)
+        step_b = np.float32(p["eps_b"]) * h[b]
+        w[b] += step_b * (x - w[b])
+        ctx[b] += step_b * (C - ctx[b])
         # every neighbour n: w_n += eps_N * h_n * (x - w_n), same for its contexts
         if len(nbrs):
             step_n = np.float32(p["eps_n"]) * h[nbrs]
-            P[nbrs] += step_n[:, None, None] * (target - P[nbrs])
+            w[nbrs] += step_n[:, None] * (x - w[nbrs])
+            ctx[nbrs] += step_n[:, None, None] * (C - ctx[nbrs])
         moved = np.append(nbrs, b)
         self._refresh_rows(moved)
         # habituation: h <- h + tau * kappa * (1 - h) - tau  (tau_B for b, tau_N for neighbours)
@@ -303,6 +353,7 @@ class GWRReplay:
         """Temporal edge ``p -> j``: Eq. 3 ``T^C += 1``; Eqs. 4-5 average action and reward
         (the first time they are set to ``a_t``, ``r_t``)."""
         T = self.temporal
+        first = T.deg[p] == 0  # p had no outgoing edge: it becomes a source
         slot = T.find(p, j)
         if slot < 0:
             T.append(p, j, count=1, action=action, reward=reward)  # T^A(1) = a_t, T^R(1) = r_t
@@ -312,12 +363,11 @@ class GWRReplay:
             acts = T.data["action"]
             acts[slot] = phi * action + (1 - phi) * acts[slot]  # Eq. 4
             T.data["reward"][slot] = phi * np.float32(reward) + (1 - phi) * T.data["reward"][slot]  # Eq. 5
-        if self._out_total[p] == 0:
+        if first:
             self._push_source(p)
-        self._out_total[p] += 1
         if self.params["sampling"] == "edge-count":
             if self._n_trans == len(self._trans_src):
-                self._trans_src = _grown(self._trans_src, 2 * len(self._trans_src))
+                self._trans_src = _grown(self._trans_src, grown(len(self._trans_src), self._n_trans + 1))
             self._trans_src[self._n_trans] = p
         self._n_trans += 1
 
@@ -327,7 +377,7 @@ class GWRReplay:
         if self.K == 0:
             return
         beta = np.float32(self.params["beta"])
-        pb = self._P[b]  # (K+1, d): w_b, c_{b,1..K}
+        pb = np.concatenate([self._w[b][None], self._ctx[b]], dtype=np.float32)  # w_b, c_{b,1..K}
         ch.context = beta * pb[1:] + (1 - beta) * pb[:-1]
 
     # =========================================================================================
@@ -336,7 +386,10 @@ class GWRReplay:
     def _dist(self, target: np.ndarray, rows: np.ndarray | slice) -> np.ndarray:
         """Gamma-GWR distance of the nodes ``rows``:
         ``alpha_0 ||x - w_j|| + sum_k alpha_k ||C_k - c_{j,k}||`` (Euclidean, not squared)."""
-        diff = self._P[rows] - target  # target: (K+1, d) = x, C_1..C_K
+        w = self._w[rows]
+        diff = np.empty((len(w), self.K + 1, self.state_dim), np.float32)
+        np.subtract(w, target[0], out=diff[:, 0])  # target: (K+1, d) = x, C_1..C_K
+        np.subtract(self._ctx[rows], target[1:], out=diff[:, 1:])  # float16 contexts: exact in float32
         norms = np.sqrt(np.einsum("mkd,mkd->mk", diff, diff))  # ||x - w_j||, ||C_k - c_{j,k}||
         # a row sum of non-negative terms: never below its position term (the pre-filter's bound)
         return (norms * self.alpha).sum(axis=1)
@@ -357,7 +410,7 @@ class GWRReplay:
         if n < self._brute_below:
             return _top2(self._dist(target, slice(0, n)), None)
         x, C = target[0], target[1:]
-        q = (np.float32(-2.0) * x) @ self._wT[:, :n]  # -2 x.w_j; matmul takes the strided view as is
+        q = self._w[:n] @ (np.float32(-2.0) * x)  # -2 x.w_j, one pass over the contiguous positions
         q += self._sqn[:n]
         j0 = int(q.argmin())
         q0 = q[j0]
@@ -393,71 +446,62 @@ class GWRReplay:
     # node storage
 
     def _alloc_nodes(self, cap: int) -> None:
+        """Fresh node arrays of ``cap`` rows (see :data:`_NODE_ARRAYS`)."""
         d, K = self.state_dim, self.K
-        # one row per node: its position w_j then its contexts c_{j,1..K}
-        self._P = np.zeros((cap, K + 1, d), np.float32)
-        self._wT = np.zeros((d, cap), np.float32)  # positions again, transposed: the pre-filter's
-        self._h = np.ones(cap, np.float32)
-        self._done = np.zeros(cap, np.float32)
+        self._w = np.zeros((cap, d), np.float32)  # positions w_j
+        self._ctx = np.zeros((cap, K, d), self._ctx_dtype)  # contexts c_{j,1..K}
+        self._h = np.ones(cap, np.float32)  # habituation
+        self._done = np.zeros(cap, np.float32)  # done estimates d_j (Eqs. 1-2)
         self._sqn = np.zeros(cap, np.float32)  # ||w_j||^2, for the BMU pre-filter
         self._cnorm = np.zeros((cap, K), np.float32)  # ||c_{j,k}||, for its second bound
-        self._out_total = np.zeros(cap, np.int64)  # sum_i T^C[j, i]
-        self._src_pos = np.full(cap, -1, np.int32)  # position in _src_list, -1 if absent
+        self._src_list = np.zeros(cap, np.int32)  # nodes with an outgoing temporal edge
 
-    @property
-    def _w(self) -> np.ndarray:
-        """Node positions (a strided view of ``_P``)."""
-        return self._P[:, 0]
-
-    def _grow_nodes(self) -> None:
-        old = len(self._w)
-        new = 2 * old
-        keep = {
-            k: getattr(self, k) for k in ("_P", "_h", "_done", "_sqn", "_cnorm", "_out_total", "_src_pos")
-        }
-        wT = self._wT
+    def _grow_nodes(self, need: int) -> None:
+        old, new = len(self._h), grown(len(self._h), need)
+        keep = {k: getattr(self, k) for k in _NODE_ARRAYS}
         self._alloc_nodes(new)
         for k, arr in keep.items():
             getattr(self, k)[:old] = arr
-        self._wT[:, :old] = wT
-        self._src_list = _grown(self._src_list, new)
         self.temporal.grow_nodes(new)
         self.neighbours.grow_nodes(new)
 
     def _new_node(self, x: np.ndarray, C: np.ndarray, done: float) -> int:
-        if self.n == len(self._w):
-            self._grow_nodes()
+        if self.n == len(self._h):
+            self._grow_nodes(self.n + 1)
         r = self.n
-        self._P[r, 0] = x
-        self._P[r, 1:] = C  # c_{r,k} = C_k
+        self._w[r] = x
+        self._ctx[r] = C  # c_{r,k} = C_k
         self._h[r] = 1.0
         self._done[r] = done  # Eq. 2
-        self._out_total[r] = 0
-        self._src_pos[r] = -1
         self.n += 1
         self._refresh_rows(np.array([r]))
         return r
 
     def _refresh_rows(self, rows: np.ndarray) -> None:
-        """Rows ``rows`` moved: update the search's position copy, ``||w||^2`` and context norms."""
-        P = self._P[rows]  # (m, K+1, d)
-        self._wT[:, rows] = P[:, 0].T
-        sq = np.einsum("mkd,mkd->mk", P, P)
-        self._sqn[rows] = sq[:, 0]
-        self._cnorm[rows] = np.sqrt(sq[:, 1:])
-        self._max_sqn = max(self._max_sqn, float(sq[:, 0].max()))
+        """Rows ``rows`` moved: update ``||w||^2`` and the context norms (of the stored values)."""
+        w = self._w[rows]
+        sq = np.einsum("md,md->m", w, w)
+        self._sqn[rows] = sq
+        if self.K:
+            c = self._ctx[rows].astype(np.float32)
+            self._cnorm[rows] = np.sqrt(np.einsum("mkd,mkd->mk", c, c))
+        self._max_sqn = max(self._max_sqn, float(sq.max()))
+
+    def _out_count(self, j: int) -> int:
+        """sum_i T^C[j, i]: the transitions linked out of ``j``."""
+        return int(self.temporal.data["count"][self.temporal.slots(j)].sum())
 
     def _push_source(self, j: int) -> None:
-        self._src_pos[j] = self._n_src
         self._src_list[self._n_src] = j
         self._n_src += 1
 
+    def _source_pos(self, j: int) -> int:
+        # O(N); only node removal asks, and the map keeps no per-node position for it
+        return int(np.flatnonzero(self._src_list[: self._n_src] == j)[0])
+
     def _drop_source(self, j: int) -> None:
-        pos = int(self._src_pos[j])
-        last = int(self._src_list[self._n_src - 1])
-        self._src_list[pos] = last
-        self._src_pos[last] = pos
-        self._src_pos[j] = -1
+        pos = self._source_pos(j)
+        self._src_list[pos] = self._src_list[self._n_src - 1]  # the last source takes the hole
         self._n_src -= 1
 
     def _drop_transitions(self, src: int, count: int) -> None:
@@ -485,37 +529,33 @@ class GWRReplay:
                 continue  # a self-loop goes with r's own edges below
             c = int(T.data["count"][slot])
             T.remove(p, r)
-            self._out_total[p] -= c
             self._drop_transitions(p, c)
-            if self._out_total[p] == 0:
+            if T.deg[p] == 0:
                 self._drop_source(p)
         # temporal edges out of r
-        if self._out_total[r] > 0:
-            self._drop_transitions(r, int(self._out_total[r]))
+        if T.deg[r] > 0:
+            self._drop_transitions(r, self._out_count(r))
             self._drop_source(r)
-            self._out_total[r] = 0
         T.clear(r)
         for ch in self._chains.values():
             if ch.prev == r:
                 ch.prev = -1  # the chain's next input cannot link to a node that is gone
         last = self.n - 1
         if r != last:  # swap-remove: move the last node into the hole
-            for arr in (self._P, self._h, self._done, self._sqn, self._cnorm, self._out_total):
-                arr[r] = arr[last]
-            self._wT[:, r] = self._wT[:, last]
+            for k in _NODE_ARRAYS:
+                if k != "_src_list":
+                    arr = getattr(self, k)
+                    arr[r] = arr[last]
+            if T.deg[last] > 0:
+                self._src_list[self._source_pos(last)] = r
             T.move_node(last, r)
             self.neighbours.move_node(last, r)
-            pos = int(self._src_pos[last])
-            self._src_pos[r] = pos
-            if pos >= 0:
-                self._src_list[pos] = r
             if self.params["sampling"] == "edge-count":
                 ts = self._trans_src[: self._n_trans]
                 ts[ts == last] = r
             for ch in self._chains.values():
                 if ch.prev == last:
                     ch.prev = r
-        self._src_pos[last] = -1
         self.n -= 1
 
     def _chain(self, chain: Any) -> _Chain:
@@ -537,10 +577,9 @@ class GWRReplay:
         chains = [self._chains[i] for i in ids]
         arrays: dict[str, np.ndarray] = {
             "w": self._w[:n],
-            "ctx": self._P[:n, 1:],
+            "ctx": self._ctx[:n],
             "h": self._h[:n],
             "done": self._done[:n],
-            "out_total": self._out_total[:n],
             "src_list": self._src_list[: self._n_src],
             "trans_src": self._trans_src[: self._n_trans],
             "chain_id": np.array(ids, np.int64),
@@ -558,7 +597,7 @@ class GWRReplay:
         arrays.update(self.neighbours.state(n))
         meta = {
             "kind": self.KIND,
-            "version": 1,
+            "version": FORMAT_VERSION,
             "state_dim": self.state_dim,
             "action_dim": self.action_dim,
             "params": self.params,
@@ -566,7 +605,7 @@ class GWRReplay:
             "n_transitions": self._n_trans,
             "max_sqn": self._max_sqn,
             # capacities, so that a loaded memory grows (and reports nbytes) as this one would
-            "node_capacity": len(self._P),
+            "node_capacity": len(self._h),
             "trans_capacity": len(self._trans_src),
             "rng": rng_state_json(self.rng),
         }
@@ -574,79 +613,83 @@ class GWRReplay:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> GWRReplay:
-        """Read a memory written by :meth:`save`; ``MemoryFileError`` (a ``ValueError``) if the
-        file is not one, or is damaged."""
+        """Read a memory written by :meth:`save` (any format version this code knows: older
+        ones are migrated and continue exactly as they would have); ``MemoryFileError`` (a
+        ``ValueError``) if the file is not one, or is damaged."""
         meta, arrays = load_npz(path, cls.KIND)
+        version = check_format_version(path, meta, "GWRReplay", FORMAT_VERSION)
         try:
             mem = cls(meta["state_dim"], meta["action_dim"], **meta["params"])
             n, n_trans = int(meta["n"]), int(meta["n_transitions"])
             rng = rng_from_json(meta["rng"])
             max_sqn = float(meta["max_sqn"])
+            node_cap, trans_cap = int(meta["node_capacity"]), int(meta["trans_capacity"])
         except (KeyError, TypeError, ValueError) as exc:
             raise MemoryFileError(f"{str(path)!r} has an invalid GWRReplay header ({exc})") from exc
         d, K = mem.state_dim, mem.K
         n_chain = len(arrays.get("chain_id", ()))
-        require_arrays(
-            path,
-            arrays,
-            {
-                "w": (n, d),
-                "ctx": (n, K, d),
-                "h": (n,),
-                "done": (n,),
-                "out_total": (n,),
-                "src_list": (None,),
-                "trans_src": (None,),
-                "chain_id": (None,),
-                "chain_prev": (n_chain,),
-                "chain_has_last": (n_chain,),
-                "chain_last": (n_chain, d),
-                "chain_context": (n_chain, K, d),
-                "t_start": (n,),
-                "t_deg": (n,),
-                "t_cap": (n,),
-                "t_nbr": (None,),
-                "t_count": (None,),
-                "t_action": (None, mem.action_dim),
-                "t_reward": (None,),
-                "t_arena": (),
-                "nb_arena": (),
-                "nb_capacity": (2,),
-                "nb_start": (n,),
-                "nb_deg": (n,),
-                "nb_cap": (n,),
-                "nb_nbr": (None,),
-                "nb_eid": (None,),
-                "nb_age": (None,),
-                "nb_free": (None,),
-            },
-        )
+        shapes: dict[str, tuple[int | None, ...]] = {
+            "w": (n, d),
+            "ctx": (n, K, d),
+            "h": (n,),
+            "done": (n,),
+            "src_list": (None,),
+            "trans_src": (None,),
+            "chain_id": (None,),
+            "chain_prev": (n_chain,),
+            "chain_has_last": (n_chain,),
+            "chain_last": (n_chain, d),
+            "chain_context": (n_chain, K, d),
+            "t_start": (n,),
+            "t_deg": (n,),
+            "t_cap": (n,),
+            "t_nbr": (None,),
+            "t_count": (None,),
+            "t_action": (None, mem.action_dim),
+            "t_reward": (None,),
+            "t_arena": (),
+        }
+        if version == 1:
+            shapes.update({"out_total": (n,), "nb_start": (n,), "nb_deg": (n,), "nb_cap": (n,)})
+            shapes.update({"nb_nbr": (None,), "nb_eid": (None,), "nb_age": (None,), "nb_arena": ()})
+        else:
+            shapes.update({"nb_head": (n,), "nb_ends": (None, 2), "nb_next": (None, 2), "nb_age": (None,)})
+            shapes["nb_meta"] = (3,)
+        require_arrays(path, arrays, shapes)
         try:
             if n < 2:
                 raise ValueError(f"a map has at least 2 nodes, the file says {n}")
-            node_cap, trans_cap = int(meta["node_capacity"]), int(meta["trans_capacity"])
-            if node_cap < n or trans_cap < n_trans * (mem.params["sampling"] == "edge-count"):
+            if version == 1:  # format 1 doubled its arrays: migrate to this growth policy
+                node_cap, trans_cap = n, n_trans * (mem.params["sampling"] == "edge-count")
+            edge_count = mem.params["sampling"] == "edge-count"
+            if not n <= node_cap < 2**31 or not n_trans * edge_count <= trans_cap < 2**31:
                 raise ValueError("capacities smaller than the contents")
-            while len(mem._P) < node_cap:
-                mem._grow_nodes()
+            mem._alloc_nodes(node_cap)
             mem.n = n
-            mem._P[:n, 0], mem._P[:n, 1:] = arrays["w"], arrays["ctx"]
+            mem._w[:n], mem._ctx[:n] = arrays["w"], arrays["ctx"]
             mem._h[:n], mem._done[:n] = arrays["h"], arrays["done"]
-            mem._out_total[:n] = arrays["out_total"]
-            mem.temporal.restore("t_", arrays, n)
-            mem.neighbours.restore(arrays, n)
-            src = arrays["src_list"].astype(np.int32)
-            mem._src_list = _grown(mem._src_list, max(len(mem._src_list), len(src)))
+            mem.temporal.restore("t_", arrays, n, node_cap)
+            if version == 1:
+                mem.temporal.compact(tight=True)
+                mem.neighbours = NeighbourEdges.from_pairs(_v1_neighbour_pairs(arrays, n), n, node_cap)
+            else:
+                mem.neighbours.restore(arrays, n, node_cap)
+            src = arrays["src_list"].astype(np.int64)
+            if len(src) and (src.min() < 0 or src.max() >= n):
+                raise ValueError("the source list names nodes that do not exist")
             mem._src_list[: len(src)] = src
             mem._n_src = len(src)
-            mem._src_pos[:] = -1
-            mem._src_pos[src] = np.arange(len(src), dtype=np.int32)
-            if sorted(src.tolist()) != np.flatnonzero(mem._out_total[:n] > 0).tolist():
+            out = np.bincount(
+                mem.temporal.sources(), mem.temporal.data["count"][mem.temporal.live_slots()[0]], minlength=n
+            )[:n]
+            if sorted(src.tolist()) != np.flatnonzero(mem.temporal.deg[:n] > 0).tolist():
                 raise ValueError("the source list does not match the temporal edges")
-            if int(mem._out_total[:n].sum()) != n_trans:
+            if version == 1 and not np.array_equal(arrays["out_total"], out):
+                raise ValueError("edge counts do not match the stored totals")
+            if int(out.sum()) != n_trans:
                 raise ValueError("edge counts do not add up to the number of transitions")
             ts = arrays["trans_src"].astype(np.int32)
-            if mem.params["sampling"] == "edge-count":
+            if edge_count:
                 if len(ts) != n_trans:
                     raise ValueError("the transition index does not match the edge counts")
                 mem._trans_src = np.zeros(trans_cap, np.int32)
@@ -671,6 +714,20 @@ class GWRReplay:
             f"GWRReplay(nodes={self.n}, edges={self.num_edges}, transitions={self._n_trans}, "
             f"a_T={self.a_T}, h_T={self.h_T}, K={self.K})"
         )
+
+
+def _v1_neighbour_pairs(arrays: dict[str, np.ndarray], n: int) -> list[tuple[int, int, int]]:
+    """Format 1's neighbourhood edges (a slab graph listing each edge at both ends, with an
+    edge id into an age table) as ``(i, j, age)``, once each."""
+    g = SlabGraph({"eid": (np.int32, ())})
+    g.restore("nb_", arrays, n, n)
+    slots, _ = g.live_slots()
+    src, dst, eid = g.sources(), g.nbr[slots], g.data["eid"][slots]
+    age = arrays["nb_age"]
+    if len(eid) and (eid.min() < 0 or eid.max() >= len(age)):
+        raise ValueError("neighbourhood edges refer to unknown edge ids")
+    once = src < dst
+    return [(int(i), int(j), int(age[e])) for i, j, e in zip(src[once], dst[once], eid[once])]
 
 
 def _top2(dist: np.ndarray, idx: np.ndarray | None) -> tuple[int, int, float]:
@@ -724,4 +781,7 @@ def _check_params(**p: Any) -> dict[str, Any]:
     if p["sampling"] not in SAMPLING_MODES:
         raise ValueError(f"sampling must be one of {SAMPLING_MODES}; got {p['sampling']!r}")
     out["sampling"] = p["sampling"]
+    if p["context_dtype"] not in CONTEXT_DTYPES:
+        raise ValueError(f"context_dtype must be one of {CONTEXT_DTYPES}; got {p['context_dtype']!r}")
+    out["context_dtype"] = p["context_dtype"]
     return out
