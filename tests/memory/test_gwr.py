@@ -18,7 +18,7 @@ F32 = np.float32
 def place(mem: GWRReplay, *positions: list[float]) -> None:
     """Put the two initial nodes where a test wants them (they start at random positions)."""
     for j, p in enumerate(positions):
-        mem._P[j, 0] = p
+        mem._w[j] = p
     mem._refresh_rows(np.arange(len(positions)))
 
 
@@ -39,11 +39,19 @@ def node_of(mem: GWRReplay, x) -> int:
     return int(hits[0])
 
 
+def stored(mem: GWRReplay) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and contexts of the nodes, as stored."""
+    return mem._w[: len(mem)], mem._ctx[: len(mem)]
+
+
 def check_invariants(mem: GWRReplay) -> None:
     n = len(mem)
     T, nb = mem.temporal, mem.neighbours
-    assert n >= 2 and mem._P.shape[0] >= n and mem._wT.shape[1] >= n
-    np.testing.assert_array_equal(mem._wT[:, :n], mem.positions.T)
+    assert n >= 2 and all(len(getattr(mem, k)) >= n for k in ("_w", "_ctx", "_h", "_src_list"))
+    w = mem._w[:n]
+    np.testing.assert_array_equal(mem._sqn[:n], np.einsum("md,md->m", w, w))
+    c = mem._ctx[:n].astype(F32)
+    np.testing.assert_array_equal(mem._cnorm[:n], np.sqrt(np.einsum("mkd,mkd->mk", c, c)))
     # temporal edges: live endpoints, counts add up to the linked transitions
     slots, _ = T.live_slots()
     src = T.sources()
@@ -51,27 +59,23 @@ def check_invariants(mem: GWRReplay) -> None:
     assert (T.deg[n:] == 0).all()
     counts = T.data["count"][slots]
     assert (counts >= 1).all()
-    np.testing.assert_array_equal(np.bincount(src, counts, minlength=n)[:n], mem._out_total[:n])
+    out_total = np.bincount(src, counts, minlength=n)[:n]
     assert int(counts.sum()) == mem.num_transitions
     assert len(set(zip(src.tolist(), T.nbr[slots].tolist()))) == len(slots)  # no duplicate edge
     # sampling indexes
-    assert sorted(mem._src_list[: mem._n_src].tolist()) == np.flatnonzero(mem._out_total[:n]).tolist()
-    for pos, j in enumerate(mem._src_list[: mem._n_src].tolist()):
-        assert mem._src_pos[j] == pos
+    assert sorted(mem._src_list[: mem._n_src].tolist()) == np.flatnonzero(out_total).tolist()
     if mem.params["sampling"] == "edge-count":
         np.testing.assert_array_equal(
-            np.bincount(mem._trans_src[: mem.num_transitions], minlength=n)[:n], mem._out_total[:n]
+            np.bincount(mem._trans_src[: mem.num_transitions], minlength=n)[:n], out_total
         )
-    # neighbourhood edges: symmetric, live, one id per edge
-    g = nb.graph
-    nslots, _ = g.live_slots()
-    nsrc = g.sources()
-    pairs = set(zip(nsrc.tolist(), g.nbr[nslots].tolist()))
+    # neighbourhood edges: symmetric, live, one record per edge, every list well formed
+    pairs = {(i, j) for i in range(n) for j in nb.neighbours(i).tolist()}
     assert all((j, i) in pairs for i, j in pairs)
     assert all(i < n and j < n and i != j for i, j in pairs)
-    assert len(pairs) == 2 * nb.count == g.live
-    eids = g.data["eid"][nslots]
-    assert len(np.unique(eids)) == nb.count
+    assert len(pairs) == 2 * nb.count
+    assert (nb.head[n:] == -1).all()
+    nb._check(n)
+    assert sum(mem.memory_report().values()) == mem.nbytes
     assert (mem._h[:n] > 0).all() and (mem._h[:n] <= 1).all()
 
 
@@ -192,8 +196,8 @@ def test_context_update():
     C0 = np.zeros((2, 2))
     # after x1 (a new node, c_r = C = 0): C_1 = beta * 0 + (1 - beta) * x1, C_2 = beta * 0 + (1-beta) * 0
     C1 = np.array([(1 - beta) * x1, [0, 0]])
-    np.testing.assert_allclose(mem._P[r1, 1:], C0)
-    np.testing.assert_allclose(mem._P[r2, 1:], C1, rtol=1e-6)  # the second node stored C at its birth
+    np.testing.assert_allclose(mem._ctx[r1], C0)
+    np.testing.assert_allclose(mem._ctx[r2], C1, rtol=1e-6)  # the second node stored C at its birth
     C2 = np.array([beta * C1[0] + (1 - beta) * x2, beta * C1[1] + (1 - beta) * C1[0]])
     np.testing.assert_allclose(mem._chains[0].context, C2, rtol=1e-6)
 
@@ -344,7 +348,8 @@ def test_pruned_search_equals_brute_force():
         for m in (fast, slow):
             m.add(stream[t], [0.0], stream[t + 1], 0.0, False)
     assert len(fast) == len(slow) > 500
-    np.testing.assert_array_equal(fast._P[: len(fast)], slow._P[: len(slow)])
+    np.testing.assert_array_equal(stored(fast)[0], stored(slow)[0])
+    np.testing.assert_array_equal(stored(fast)[1], stored(slow)[1])
     assert edges(fast) == edges(slow)
     # and query by query, with random contexts
     C = rng.normal(size=(4, 5)).astype(F32)
@@ -372,7 +377,8 @@ def _same(b1, b2):
 def test_same_seed_same_memory_and_batches():
     m1, m2 = GWRReplay(4, 2, seed=7), GWRReplay(4, 2, seed=7)
     _fill(m1), _fill(m2)
-    np.testing.assert_array_equal(m1._P[: len(m1)], m2._P[: len(m2)])
+    np.testing.assert_array_equal(stored(m1)[0], stored(m2)[0])
+    np.testing.assert_array_equal(stored(m1)[1], stored(m2)[1])
     assert _same(m1.sample(64), m2.sample(64))
     m3 = GWRReplay(4, 2, seed=8)
     _fill(m3)
@@ -391,7 +397,8 @@ def test_save_load_round_trip(tmp_path, sampling):
     assert _same(mem.sample(64), back.sample(64))
     assert back.nbytes == mem.nbytes  # capacities are saved, so sizes agree too
     _fill(mem, seed=1), _fill(back, seed=1)  # identical after further learning too
-    np.testing.assert_array_equal(mem._P[: len(mem)], back._P[: len(back)])
+    np.testing.assert_array_equal(stored(mem)[0], stored(back)[0])
+    np.testing.assert_array_equal(stored(mem)[1], stored(back)[1])
     assert _same(mem.sample(64), back.sample(64))
     assert back.nbytes == mem.nbytes
     check_invariants(back)
@@ -400,22 +407,41 @@ def test_save_load_round_trip(tmp_path, sampling):
 def test_nbytes_counts_everything():
     mem = GWRReplay(17, 6, context_depth=4)
     _fill(mem)
-    arrays = [
-        mem._P,
-        mem._wT,
-        mem._cnorm,
-        mem._h,
-        mem._done,
-        mem._sqn,
-        mem._out_total,
-        mem._src_pos,
-        mem._src_list,
-        mem._trans_src,
-    ]
+    arrays = [mem._w, mem._ctx, mem._cnorm, mem._h, mem._done, mem._sqn, mem._src_list, mem._trans_src]
     expected = sum(a.nbytes for a in arrays) + mem.temporal.nbytes + mem.neighbours.nbytes
     expected += sum(c.context.nbytes + (0 if c.last is None else c.last.nbytes) for c in mem._chains.values())
     assert mem.nbytes == expected
-    assert mem._P.nbytes == len(mem._P) * 5 * 17 * 4  # float32 positions and K = 4 contexts
+    assert mem._w.nbytes == len(mem._w) * 17 * 4 and mem._ctx.nbytes == len(mem._w) * 4 * 17 * 4
+    assert sum(mem.memory_report().values()) == mem.nbytes
+
+
+@pytest.mark.parametrize("context_dtype, ctx_bytes", [("float32", 4), ("float16", 2)])
+def test_memory_report_by_hand(context_dtype, ctx_bytes):
+    """d = 2, A = 1, K = 1: a chain of three far-apart states in a fresh map (capacity 64)
+    makes three nodes after the two initial ones and two temporal edges. Each insert r connects
+    r-b and r-s and cuts b-s: 0-1 never was, then 2-0 and 3-2 go, leaving 2-1, 3-0, 4-3, 4-2."""
+    mem = GWRReplay(2, 1, activation_threshold=0.5, habituation_threshold=1.0, context_depth=1,
+                    context_dtype=context_dtype)
+    place(mem, [0, 0], [0, 1])
+    xs = F32([[10, 0], [20, 0], [30, 0]])
+    mem.add(xs[0], [0.5], xs[1], 1.0, False)
+    mem.add(xs[1], [0.5], xs[2], 1.0, False)
+    n, nb = len(mem), mem.neighbours
+    assert (n, mem.num_edges, nb.count) == (5, 2, 4)
+    slot = 4 + 4 + 4 + 4  # target id, count, one action, reward
+    report = mem.memory_report()
+    assert report == {
+        "positions": 5 * 2 * 4,
+        "contexts": 5 * 1 * 2 * ctx_bytes,
+        "node scalars": 5 * 2 * 4,
+        "temporal edges": 5 * 12 + 2 * slot,
+        "neighbourhood edges": 5 * 4 + nb.count * 20,
+        "search and sampling indexes": 5 * (1 + 1) * 4 + 2 * 4,  # ||w||^2, ||c_1||; two sources
+        "chains": 1 * 2 * 4 + 2 * 4,  # the chain's context C_1 and its last next_state
+        "unused capacity": (64 - 5) * (2 * 4 + 2 * ctx_bytes + 2 * 4 + 2 * 4) + (64 - 2) * 4
+        + (64 - 5) * 12 + (len(mem.temporal.nbr) - 2) * slot + (64 - 5) * 4 + (len(nb.age) - nb.count) * 20,
+    }
+    assert sum(report.values()) == mem.nbytes
 
 
 # ---------------------------------------------------------------------------------------------

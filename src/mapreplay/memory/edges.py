@@ -161,17 +161,20 @@ class SlabGraph:
 
     def _move_slab(self, i: int, new_cap: int) -> None:
         old, deg, cap = int(self.start[i]), int(self.deg[i]), int(self.cap[i])
-        if old + cap == self.used and self.used - cap + new_cap <= len(self.nbr):
-            # the slab is the arena's last: it grows in place
-            self.cap[i] = new_cap
-            self.used += new_cap - cap
-            return
-        if self.used + new_cap > len(self.nbr):
-            if _DEAD_FRACTION * (self.used - self.live) >= self.live:  # enough dead slots: pack
+        last = cap > 0 and old + cap == self.used  # the arena's last slab grows in place
+        need = self.used + (new_cap - cap if last else new_cap)
+        if need > len(self.nbr):
+            if not last and _DEAD_FRACTION * (self.used - self.live) >= self.live:  # pack first
                 self.compact()
                 old = int(self.start[i])
-            if self.used + new_cap > len(self.nbr):
-                self._grow_arena(grown(len(self.nbr), self.used + new_cap))
+                last = cap > 0 and old + cap == self.used
+                need = self.used + (new_cap - cap if last else new_cap)
+            if need > len(self.nbr):
+                self._grow_arena(grown(len(self.nbr), need))
+        if last:
+            self.cap[i] = new_cap
+            self.used = need
+            return
         new = self.used
         if deg:
             self.nbr[new : new + deg] = self.nbr[old : old + deg]
@@ -179,7 +182,7 @@ class SlabGraph:
                 arr[new : new + deg] = arr[old : old + deg]
         self.nbr[old : old + cap] = -1
         self.start[i], self.cap[i] = new, new_cap
-        self.used += new_cap
+        self.used = need
 
     def remove(self, i: int, j: int) -> None:
         """Drop the edge ``i -> j`` (the last edge of the slab takes its place)."""
