@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,7 +13,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mapreplay import GWRReplay
+from mapreplay.memory.base import MemoryFileError
 from mapreplay.memory.gwr import _top2
+
+sys.path.insert(0, str(Path(__file__).parent / "data"))
+import make_v1_fixtures  # noqa: E402  (the stream the format-1 fixtures were made from)
 
 F32 = np.float32
 
@@ -556,3 +563,105 @@ def test_pruned_search_equals_brute_force_on_a_dense_map():
         for ctx in (C, rng.normal(scale=0.05, size=C.shape).astype(F32)):
             target = np.concatenate([x[None], ctx])
             assert mem._bmus(target) == _top2(mem._dist(target, slice(0, len(mem))), None)
+
+
+# ---------------------------------------------------------------------------------------------
+# file format versions
+
+
+DATA = Path(__file__).parent / "data"
+
+
+def test_format_1_file_migrates_and_continues_as_the_old_code_did():
+    """gwr_v1.npz was written by the format-1 code (tests/memory/data/make_v1_fixtures.py);
+    gwr_v1_after.npz holds what that code gave after 100 more steps and sample(32)."""
+    mem = GWRReplay.load(DATA / "gwr_v1.npz")
+    assert mem.params["context_dtype"] == "float32"  # format 1 held float32 contexts
+    check_invariants(mem)
+    for tr in make_v1_fixtures.stream(0)[300:]:
+        mem.add(*tr)
+    want = np.load(DATA / "gwr_v1_after.npz")
+    assert (len(mem), mem.num_edges, mem.num_transitions) == (
+        int(want["n"]), int(want["edges"]), int(want["transitions"])
+    )
+    np.testing.assert_array_equal(mem.positions, want["positions"])
+    batch = mem.sample(32)
+    for name in ("states", "actions", "next_states", "rewards", "dones"):
+        np.testing.assert_array_equal(getattr(batch, name), want[name])
+    check_invariants(mem)
+
+
+def test_format_1_file_is_smaller_once_migrated(tmp_path):
+    old = GWRReplay.load(DATA / "gwr_v1.npz")
+    old.save(tmp_path / "v2.npz")
+    back = GWRReplay.load(tmp_path / "v2.npz")
+    assert back.nbytes == old.nbytes and back.memory_report() == old.memory_report()
+    assert old.memory_report()["unused capacity"] < 0.1 * old.nbytes  # migrated to fit
+
+
+def test_unknown_format_version_is_refused(tmp_path):
+    mem = GWRReplay(2, 1)
+    path = tmp_path / "m.npz"
+    mem.save(path)
+    with np.load(path) as f:
+        arrays = {k: f[k] for k in f.files}
+    meta = json.loads(str(arrays.pop("meta")))
+    meta["version"] = 7
+    np.savez(path, meta=np.array(json.dumps(meta)), **arrays)
+    with pytest.raises(MemoryFileError, match=r"format version 7.*versions 1 to 2"):
+        GWRReplay.load(path)
+
+
+# ---------------------------------------------------------------------------------------------
+# float16 contexts
+
+
+def test_float16_contexts_round_trip_and_halve_the_contexts(tmp_path):
+    m16 = GWRReplay(4, 2, context_dtype="float16", seed=5)
+    m32 = GWRReplay(4, 2, context_dtype="float32", seed=5)
+    _fill(m16), _fill(m32)
+    assert m16._ctx.dtype == np.float16 and m16._w.dtype == np.float32 and m16._h.dtype == np.float32
+    r16, r32 = m16.memory_report(), m32.memory_report()
+    assert r16["contexts"] * 2 == r32["contexts"] * len(m16) // len(m32)
+    m16.save(tmp_path / "m.npz")
+    back = GWRReplay.load(tmp_path / "m.npz")
+    assert back._ctx.dtype == np.float16
+    np.testing.assert_array_equal(back._ctx[: len(back)], m16._ctx[: len(m16)])
+    _fill(m16, seed=1), _fill(back, seed=1)
+    assert _same(m16.sample(64), back.sample(64))
+    check_invariants(back)
+
+
+def test_float16_search_equals_brute_force_on_stored_values():
+    rng = np.random.default_rng(3)
+    mem = GWRReplay(5, 1, activation_threshold=0.9, habituation_threshold=1.0, context_dtype="float16", seed=0)
+    walk = np.cumsum(rng.normal(scale=0.3, size=(1200, 5)), axis=0).astype(F32)
+    for t in range(len(walk) - 1):
+        mem.add(walk[t], [0.0], walk[t + 1], 0.0, False)
+    assert len(mem) > 500
+    n = len(mem)
+    stored_ctx = mem._ctx[:n].astype(np.float64)
+    for x in rng.normal(scale=5, size=(200, 5)).astype(F32):
+        C = rng.normal(size=(4, 5)).astype(F32)
+        # brute force in float64 over the stored values
+        d = mem.alpha[0] * np.linalg.norm(mem._w[:n].astype(np.float64) - x, axis=1)
+        d += (np.linalg.norm(stored_ctx - C, axis=2) * mem.alpha[1:].astype(np.float64)).sum(axis=1)
+        order = np.argsort(d, kind="stable")
+        target = np.concatenate([x[None], C])
+        b, s, _ = mem._bmus(target)
+        assert (b, s, _) == _top2(mem._dist(target, slice(0, n)), None)  # exactly the brute force
+        assert {b, s} == set(order[:2].tolist()) or np.isclose(d[order[1]], d[order[2]], rtol=1e-5)
+
+
+def test_float16_refuses_states_it_cannot_hold():
+    mem = GWRReplay(2, 1, context_dtype="float16")
+    before = mem.nbytes, len(mem)
+    with pytest.raises(ValueError, match=r"beyond \+-65000.*context_dtype='float32'"):
+        mem.add([7e4, 0], [0.0], [0, 0], 0.0, False)
+    assert (mem.nbytes, len(mem)) == before
+    GWRReplay(2, 1).add([7e4, 0], [0.0], [0, 0], 0.0, False)  # float32 holds it
+
+
+def test_context_dtype_is_checked():
+    with pytest.raises(ValueError, match="context_dtype must be one of"):
+        GWRReplay(2, 1, context_dtype="bfloat16")  # type: ignore[arg-type]

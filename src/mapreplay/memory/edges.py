@@ -95,7 +95,7 @@ class SlabGraph:
 
     def compact(self, tight: bool = False) -> None:
         """Pack every slab at the front of the arena, keeping each slab's order (and its slack,
-        unless ``tight``: then each slab is cut to its edges). The arena keeps its size."""
+        unless ``tight``: then each slab is cut to its edges and the arena to the slabs)."""
         if tight:
             self.cap[:] = self.deg
         caps = self.cap.astype(np.int64)
@@ -103,7 +103,7 @@ class SlabGraph:
         src, offset = self.live_slots()
         dst = np.repeat(new_start, self.deg.astype(np.int64)) + offset
         need = int(caps.sum())
-        size = max(len(self.nbr), need)
+        size = need if tight else max(len(self.nbr), need)
         nbr = np.full(size, -1, np.int32)
         nbr[dst] = self.nbr[src]
         self.nbr = nbr
