@@ -1,15 +1,20 @@
 """Speed and size of GWR-R against the FIFO baseline, measured in the same run.
 
-For d=17, A=6, K=4 (HalfCheetah's shapes) it grows one GWR-R map to N = 1k, 10k, 50k, 100k
-nodes and, at each N, times ``add`` and ``sample(64)`` and reads ``nbytes`` per node, beside a
-FIFO holding N rows. The stream is a random walk (step 0.1 per dimension), so almost every input
-becomes a node, as at a high activation threshold; a few states revisit old ground so that the
-update path is timed too.
+It grows one GWR-R map to N = 1k, 10k, 50k, 100k nodes (d=17, A=6, K=4 by default:
+HalfCheetah's shapes) and, at each N, times ``add`` and ``sample(64)`` and reads ``nbytes`` per
+node, beside a FIFO holding N rows: the paper's baseline (``compact=False``) and the compact
+FIFO that stores each state once. The stream is a random walk (step 0.1 per dimension), so
+almost every input becomes a node, as at a high activation threshold; a few states revisit old
+ground so that the update path is timed too. It also prints the map's bytes by part and the
+unused capacity averaged over the growth (sampled every 500 inputs).
 
     python benchmarks/bench_memory.py [--sizes 1000 10000 50000 100000] [--reps 400]
+        [--state-dim 17] [--action-dim 6] [--context-dtype float16|float32]
 
 Targets on a 2-core machine: add <= 0.5 ms at 50k nodes and <= 1 ms at 100k; sample(64) <= 3x
-the FIFO's and flat in N. Figures are medians; the machine is shared, so read ratios, not ms.
+the FIFO's and flat in N; bytes per node at 100k <= 388 (d=17, A=6) and <= 157 (d=4, A=1);
+unused capacity <= 15 % of nbytes on average. Figures are medians; the machine is shared, so
+read ratios, not ms.
 """
 
 from __future__ import annotations
@@ -20,9 +25,8 @@ import time
 import numpy as np
 
 from mapreplay import FIFOReplay, GWRReplay
+from mapreplay.memory.gwr import CONTEXT_DTYPES
 from mapreplay.threads import limit_threads
-
-D, A = 17, 6
 
 
 def median_us(fn, reps: int) -> float:
@@ -38,9 +42,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1_000, 10_000, 50_000, 100_000])
     ap.add_argument("--reps", type=int, default=400, help="timed calls per figure")
+    ap.add_argument("--state-dim", type=int, default=17, help="d (HalfCheetah: 17, InvertedPendulum: 4)")
+    ap.add_argument("--action-dim", type=int, default=6, help="A (HalfCheetah: 6, InvertedPendulum: 1)")
+    ap.add_argument("--context-dtype", choices=CONTEXT_DTYPES, default=None, help="default: GWRReplay's")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     limit_threads(1)  # as in training: one BLAS thread (see mapreplay/threads.py)
+    D, A = args.state_dim, args.action_dim
 
     rng = np.random.default_rng(args.seed)
     total = max(args.sizes) + args.reps * (len(args.sizes) + 2) + 10
@@ -48,9 +56,14 @@ def main(argv: list[str] | None = None) -> int:
     actions = rng.uniform(-1, 1, (total, A)).astype(np.float32)
     rewards = rng.standard_normal(total).astype(np.float32)
 
-    gwr = GWRReplay(D, A, activation_threshold=0.95, habituation_threshold=1.0, context_depth=4, seed=0)
+    extra = {} if args.context_dtype is None else {"context_dtype": args.context_dtype}
+    gwr = GWRReplay(
+        D, A, activation_threshold=0.95, habituation_threshold=1.0, context_depth=4, seed=0, **extra
+    )
     fifo = FIFOReplay(D, A, seed=0)
+    small = FIFOReplay(D, A, seed=0, compact=True)
     t = 0
+    unused: list[float] = []
 
     def feed(i: int) -> None:
         nonlocal t
@@ -58,35 +71,54 @@ def main(argv: list[str] | None = None) -> int:
         t += 1
 
     def feed_fifo(i: int) -> None:
-        j = len(fifo) % total
-        fifo.add(walk[j], actions[j], walk[j + 1], rewards[j], False)
+        for mem in (fifo, small):
+            j = len(mem) % total
+            mem.add(walk[j], actions[j], walk[j + 1], rewards[j], False)
 
-    print(f"GWR-R vs FIFO, d={D}, A={A}, K=4, a_T=0.95, h_T=1, {args.reps} timed calls each")
+    t_grow = time.perf_counter()
+    grow_s = 0.0
+    print(
+        f"GWR-R vs FIFO, d={D}, A={A}, K=4, a_T=0.95, h_T=1, contexts {gwr.params['context_dtype']}, "
+        f"{args.reps} timed calls each"
+    )
     header = (
         f"{'nodes':>8} | {'add GWR':>9} {'add FIFO':>9} {'ratio':>6} | {'sample GWR':>10} "
-        f"{'sample FIFO':>11} {'ratio':>6} | {'B/node GWR':>10} {'B/row FIFO':>10} {'ratio':>6}"
+        f"{'sample FIFO':>11} {'ratio':>6} | {'B/node GWR':>10} {'B/row FIFO':>10} {'ratio':>6} "
+        f"| {'B/row compact FIFO':>18} {'ratio':>6} | {'grow s':>7}"
     )
     print(header)
     print("-" * len(header))
     for n in sorted(args.sizes):
+        t_grow = time.perf_counter()
         while len(gwr) < n:
             feed(0)
+            if t % 500 == 0:
+                unused.append(gwr.memory_report()["unused capacity"] / gwr.nbytes)
+        grow_s += time.perf_counter() - t_grow
         while len(fifo) < len(gwr):
             feed_fifo(0)
         add_g = median_us(feed, args.reps)
-        add_f = median_us(feed_fifo, args.reps)
+        add_f = median_us(feed_fifo, args.reps) / 2  # feed_fifo feeds both FIFOs
         samp_g = median_us(lambda i: gwr.sample(64), args.reps)
         samp_f = median_us(lambda i: fifo.sample(64), args.reps)
-        bg, bf = gwr.nbytes / len(gwr), fifo.nbytes / len(fifo)
+        bg, bf, bc = gwr.nbytes / len(gwr), fifo.nbytes / len(fifo), small.nbytes / len(small)
         print(
             f"{len(gwr):>8} | {add_g:>7.1f}us {add_f:>7.1f}us {add_g / add_f:>6.1f} | "
             f"{samp_g:>8.1f}us {samp_f:>9.1f}us {samp_g / samp_f:>6.2f} | "
-            f"{bg:>10.0f} {bf:>10.0f} {bg / bf:>6.2f}",
+            f"{bg:>10.0f} {bf:>10.0f} {bg / bf:>6.2f} | {bc:>18.0f} {bg / bc:>6.2f} | {grow_s:>7.1f}",
             flush=True,
         )
+    n = len(gwr)
     print(
-        f"\nfinal map: {gwr!r}; {gwr.nbytes / 2**20:.1f} MiB against FIFO "
-        f"{fifo.nbytes / 2**20:.1f} MiB for {len(fifo)} rows"
+        f"\nfinal map: {gwr!r}; {gwr.nbytes / 2**20:.2f} MiB against FIFO {fifo.nbytes / 2**20:.2f} MiB "
+        f"(compact FIFO {small.nbytes / 2**20:.2f} MiB) for {len(fifo)} rows"
+    )
+    print("bytes by part, per node:")
+    for part, b in gwr.memory_report().items():
+        print(f"  {part:<28} {b / n:>8.1f} B  {100 * b / gwr.nbytes:>5.1f} %")
+    print(
+        f"unused capacity over the growth: mean {100 * np.mean(unused):.1f} %, "
+        f"max {100 * np.max(unused):.1f} % of nbytes ({len(unused)} samples)"
     )
     return 0
 

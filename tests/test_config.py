@@ -21,7 +21,7 @@ def test_defaults_are_the_papers():
         "activation_threshold": 0.95, "habituation_threshold": 0.8, "tau_b": 0.3, "tau_n": 0.1,
         "kappa": 1.05, "phi": 0.7, "context_depth": 4, "beta": 0.7, "max_edge_age": 10,
         "eps_b": 0.1, "eps_n": 0.001, "remove_isolated_nodes": False, "sampling": "uniform-node",
-        "strict_habituation": False,
+        "strict_habituation": False, "context_dtype": "float32",
     }
     assert (c.agent, c.runs_dir, c.run_name, c.checkpoint_every, c.torch_threads, c.progress) == (
         "ddpg", "runs", None, 0, 1, True)

@@ -27,6 +27,7 @@ GWR_KEYS = (
     "remove_isolated_nodes",
     "sampling",
     "strict_habituation",
+    "context_dtype",
 )
 
 # fields that only say how a run is shown or stored, not what it computes
@@ -101,6 +102,8 @@ class TrainConfig:
     """GWR-R sampling: uniform-node (paper text) or edge-count (authors' code)."""
     strict_habituation: bool = False
     """Insert only when h_b < h_T (the paper's text) instead of <= (Algorithm 2)."""
+    context_dtype: Literal["float16", "float32"] = "float32"
+    """Storage of the node contexts: float16 halves them (positions etc. stay float32)."""
 
     # --- FIFO ------------------------------------------------------------------------------
     capacity: int = 1_000_000

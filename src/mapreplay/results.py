@@ -50,7 +50,15 @@ def run_config(data: dict[str, Any]) -> dict[str, Any]:
     """The TrainConfig settings in a ``config.json``: its ``"config"`` entry (what ``train``
     writes), or the whole object for a flat file."""
     inner = data.get("config")
-    return inner if isinstance(inner, dict) else data
+    config = dict(inner if isinstance(inner, dict) else data)
+    for key, value in WRITTEN_BEFORE.items():  # settings added later: what older code did
+        config.setdefault(key, value)
+    return config
+
+
+# Settings added after runs were recorded without them, with the value the code that wrote those
+# runs used: an old run is the same setting as a new one that names that value.
+WRITTEN_BEFORE = {"context_dtype": "float32"}
 
 
 def last_timestep(run_dir: Path) -> int | None:
@@ -162,6 +170,7 @@ NOT_A_SETTING = {
 GWR_ONLY = {
     "activation_threshold", "habituation_threshold", "tau_b", "tau_n", "kappa", "phi",
     "context_depth", "beta", "max_edge_age", "eps_b", "eps_n", "remove_isolated_nodes", "sampling",
+    "strict_habituation", "context_dtype",
 }  # fmt: skip
 
 

@@ -25,7 +25,7 @@ F32 = np.float32
 def place(mem: GWRReplay, *positions: list[float]) -> None:
     """Put the two initial nodes where a test wants them (they start at random positions)."""
     for j, p in enumerate(positions):
-        mem._w[j] = p
+        mem._wT[:, j] = p
     mem._refresh_rows(np.arange(len(positions)))
 
 
@@ -48,17 +48,18 @@ def node_of(mem: GWRReplay, x) -> int:
 
 def stored(mem: GWRReplay) -> tuple[np.ndarray, np.ndarray]:
     """Positions and contexts of the nodes, as stored."""
-    return mem._w[: len(mem)], mem._ctx[: len(mem)]
+    return mem.positions, mem._ctx[: len(mem)]
 
 
 def check_invariants(mem: GWRReplay) -> None:
     n = len(mem)
     T, nb = mem.temporal, mem.neighbours
-    assert n >= 2 and all(len(getattr(mem, k)) >= n for k in ("_w", "_ctx", "_h", "_src_list"))
-    w = mem._w[:n]
-    np.testing.assert_array_equal(mem._sqn[:n], np.einsum("md,md->m", w, w))
+    assert n >= 2 and all(len(getattr(mem, k)) >= n for k in ("_ctx", "_h", "_src_list"))
+    assert mem._wT.shape[1] == len(mem._h)
+    w = mem.positions
+    np.testing.assert_allclose(mem._sqn[:n], np.einsum("md,md->m", w, w), rtol=1e-6)
     c = mem._ctx[:n].astype(F32)
-    np.testing.assert_array_equal(mem._cnorm[:n], np.sqrt(np.einsum("mkd,mkd->mk", c, c)))
+    np.testing.assert_allclose(mem._cnorm[:n], np.sqrt(np.einsum("mkd,mkd->mk", c, c)), rtol=2**-10)
     # temporal edges: live endpoints, counts add up to the linked transitions
     slots, _ = T.live_slots()
     src = T.sources()
@@ -414,11 +415,11 @@ def test_save_load_round_trip(tmp_path, sampling):
 def test_nbytes_counts_everything():
     mem = GWRReplay(17, 6, context_depth=4)
     _fill(mem)
-    arrays = [mem._w, mem._ctx, mem._cnorm, mem._h, mem._done, mem._sqn, mem._src_list, mem._trans_src]
+    arrays = [mem._wT, mem._ctx, mem._cnorm, mem._h, mem._done, mem._sqn, mem._src_list, mem._trans_src]
     expected = sum(a.nbytes for a in arrays) + mem.temporal.nbytes + mem.neighbours.nbytes
     expected += sum(c.context.nbytes + (0 if c.last is None else c.last.nbytes) for c in mem._chains.values())
     assert mem.nbytes == expected
-    assert mem._w.nbytes == len(mem._w) * 17 * 4 and mem._ctx.nbytes == len(mem._w) * 4 * 17 * 4
+    assert mem._wT.nbytes == len(mem._h) * 17 * 4 and mem._ctx.nbytes == len(mem._h) * 4 * 17 * 4
     assert sum(mem.memory_report().values()) == mem.nbytes
 
 
@@ -443,9 +444,9 @@ def test_memory_report_by_hand(context_dtype, ctx_bytes):
         "node scalars": 5 * 2 * 4,
         "temporal edges": 5 * 12 + 2 * slot,
         "neighbourhood edges": 5 * 4 + nb.count * 20,
-        "search and sampling indexes": 5 * (1 + 1) * 4 + 2 * 4,  # ||w||^2, ||c_1||; two sources
+        "search and sampling indexes": 5 * (4 + 2) + 2 * 4,  # ||w||^2 (f32), ||c_1|| (f16); two sources
         "chains": 1 * 2 * 4 + 2 * 4,  # the chain's context C_1 and its last next_state
-        "unused capacity": (64 - 5) * (2 * 4 + 2 * ctx_bytes + 2 * 4 + 2 * 4) + (64 - 2) * 4
+        "unused capacity": (64 - 5) * (2 * 4 + 2 * ctx_bytes + 2 * 4 + 4 + 2) + (64 - 2) * 4
         + (64 - 5) * 12 + (len(mem.temporal.nbr) - 2) * slot + (64 - 5) * 4 + (len(nb.age) - nb.count) * 20,
     }
     assert sum(report.values()) == mem.nbytes
@@ -620,7 +621,7 @@ def test_float16_contexts_round_trip_and_halve_the_contexts(tmp_path):
     m16 = GWRReplay(4, 2, context_dtype="float16", seed=5)
     m32 = GWRReplay(4, 2, context_dtype="float32", seed=5)
     _fill(m16), _fill(m32)
-    assert m16._ctx.dtype == np.float16 and m16._w.dtype == np.float32 and m16._h.dtype == np.float32
+    assert m16._ctx.dtype == np.float16 and m16._wT.dtype == np.float32 and m16._h.dtype == np.float32
     r16, r32 = m16.memory_report(), m32.memory_report()
     assert r16["contexts"] * 2 == r32["contexts"] * len(m16) // len(m32)
     m16.save(tmp_path / "m.npz")
@@ -634,7 +635,9 @@ def test_float16_contexts_round_trip_and_halve_the_contexts(tmp_path):
 
 def test_float16_search_equals_brute_force_on_stored_values():
     rng = np.random.default_rng(3)
-    mem = GWRReplay(5, 1, activation_threshold=0.9, habituation_threshold=1.0, context_dtype="float16", seed=0)
+    mem = GWRReplay(
+        5, 1, activation_threshold=0.9, habituation_threshold=1.0, context_dtype="float16", seed=0
+    )
     walk = np.cumsum(rng.normal(scale=0.3, size=(1200, 5)), axis=0).astype(F32)
     for t in range(len(walk) - 1):
         mem.add(walk[t], [0.0], walk[t + 1], 0.0, False)
@@ -644,7 +647,7 @@ def test_float16_search_equals_brute_force_on_stored_values():
     for x in rng.normal(scale=5, size=(200, 5)).astype(F32):
         C = rng.normal(size=(4, 5)).astype(F32)
         # brute force in float64 over the stored values
-        d = mem.alpha[0] * np.linalg.norm(mem._w[:n].astype(np.float64) - x, axis=1)
+        d = mem.alpha[0] * np.linalg.norm(mem.positions.astype(np.float64) - x, axis=1)
         d += (np.linalg.norm(stored_ctx - C, axis=2) * mem.alpha[1:].astype(np.float64)).sum(axis=1)
         order = np.argsort(d, kind="stable")
         target = np.concatenate([x[None], C])

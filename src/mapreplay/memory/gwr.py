@@ -53,7 +53,8 @@ FLOAT16_STATE_LIMIT = 65000.0
 _U32 = 2.0**-24  # float32 unit roundoff, for the error margin of the position pre-filter
 _FIRST_CAPACITY = 64
 # every per-node array, one row per node (grown, copied and swap-removed together)
-_NODE_ARRAYS = ("_w", "_ctx", "_h", "_done", "_sqn", "_cnorm", "_src_list")
+# (positions are stored transposed, ``_wT`` (d, N): see ``_alloc_nodes``)
+_NODE_ARRAYS = ("_ctx", "_h", "_done", "_sqn", "_cnorm", "_src_list")
 
 
 @dataclass
@@ -214,9 +215,9 @@ class GWRReplay:
             slot = starts + (counts <= u[:, None]).sum(axis=1)
         dst = T.nbr[slot]
         return Batch(
-            self._w[src],
+            self._pos(src),
             T.data["action"][slot],
-            self._w[dst],
+            self._pos(dst),
             T.data["reward"][slot][:, None],
             self._done[dst][:, None],
         )
@@ -239,7 +240,8 @@ class GWRReplay:
         """Bytes held: node arrays, both edge structures, sampling indexes, chain states
         (allocated capacity included; :meth:`memory_report` splits them by part)."""
         return (
-            sum(getattr(self, k).nbytes for k in _NODE_ARRAYS)
+            self._wT.nbytes
+            + sum(getattr(self, k).nbytes for k in _NODE_ARRAYS)
             + self.temporal.nbytes
             + self.neighbours.nbytes
             + self._trans_src.nbytes
@@ -260,13 +262,13 @@ class GWRReplay:
             "neighbourhood edges": self.neighbours.used_nbytes(n),
             # ||w||^2 and context norms (BMU search); the source list and, for edge-count
             # sampling, one entry per linked transition
-            "search and sampling indexes": n * (1 + K) * f32 + self._n_src * 4 + self._n_trans * 4
+            "search and sampling indexes": n * (f32 + 2 * K) + self._n_src * 4 + self._n_trans * 4
             * (self.params["sampling"] == "edge-count"),
             "chains": self._chain_nbytes(),
         }
         T, nb = self.temporal, self.neighbours
         cap = len(self._h)
-        per_node = d * f32 + K * d * ctx_item + 2 * f32 + (1 + K) * f32
+        per_node = d * f32 + K * d * ctx_item + 2 * f32 + f32 + 2 * K
         report["unused capacity"] = (
             (cap - n) * per_node
             + (cap - self._n_src) * 4  # source list
@@ -286,7 +288,7 @@ class GWRReplay:
     @property
     def positions(self) -> np.ndarray:
         """Read-only view of the node positions ``w`` (N, d)."""
-        v = self._w[: self.n]
+        v = self._wT[:, : self.n].T
         v.flags.writeable = False
         return v
 
@@ -329,17 +331,17 @@ class GWRReplay:
         """Move the BMU and its neighbours toward the input, then habituate them."""
         p = self.params
         nbrs = self.neighbours.neighbours(b)
-        w, ctx, h = self._w, self._ctx, self._h
+        wT, ctx, h = self._wT, self._ctx, self._h
         x, C = target[0], target[1:]
         # w_b += eps_B * h_b * (x - w_b);  c_{b,k} += eps_B * h_b * (C_k - c_{b,k})
         # (float32 arithmetic; a float16 context is rounded once, when stored)
         step_b = np.float32(p["eps_b"]) * h[b]
-        w[b] += step_b * (x - w[b])
+        wT[:, b] += step_b * (x - wT[:, b])
         ctx[b] += step_b * (C - ctx[b])
         # every neighbour n: w_n += eps_N * h_n * (x - w_n), same for its contexts
         if len(nbrs):
             step_n = np.float32(p["eps_n"]) * h[nbrs]
-            w[nbrs] += step_n[:, None] * (x - w[nbrs])
+            wT[:, nbrs] += step_n * (x[:, None] - wT[:, nbrs])
             ctx[nbrs] += step_n[:, None, None] * (C - ctx[nbrs])
         moved = np.append(nbrs, b)
         self._refresh_rows(moved)
@@ -377,7 +379,7 @@ class GWRReplay:
         if self.K == 0:
             return
         beta = np.float32(self.params["beta"])
-        pb = np.concatenate([self._w[b][None], self._ctx[b]], dtype=np.float32)  # w_b, c_{b,1..K}
+        pb = np.concatenate([self._wT[:, b][None], self._ctx[b]], dtype=np.float32)  # w_b, c_{b,1..K}
         ch.context = beta * pb[1:] + (1 - beta) * pb[:-1]
 
     # =========================================================================================
@@ -386,7 +388,7 @@ class GWRReplay:
     def _dist(self, target: np.ndarray, rows: np.ndarray | slice) -> np.ndarray:
         """Gamma-GWR distance of the nodes ``rows``:
         ``alpha_0 ||x - w_j|| + sum_k alpha_k ||C_k - c_{j,k}||`` (Euclidean, not squared)."""
-        w = self._w[rows]
+        w = self._wT[:, rows].T
         diff = np.empty((len(w), self.K + 1, self.state_dim), np.float32)
         np.subtract(w, target[0], out=diff[:, 0])  # target: (K+1, d) = x, C_1..C_K
         np.subtract(self._ctx[rows], target[1:], out=diff[:, 1:])  # float16 contexts: exact in float32
@@ -410,7 +412,7 @@ class GWRReplay:
         if n < self._brute_below:
             return _top2(self._dist(target, slice(0, n)), None)
         x, C = target[0], target[1:]
-        q = self._w[:n] @ (np.float32(-2.0) * x)  # -2 x.w_j, one pass over the contiguous positions
+        q = (np.float32(-2.0) * x) @ self._wT[:, :n]  # -2 x.w_j: d passes over contiguous rows
         q += self._sqn[:n]
         j0 = int(q.argmin())
         q0 = q[j0]
@@ -430,9 +432,11 @@ class GWRReplay:
             # lb_j = alpha_0 ||x - w_j|| + sum_k alpha_k | ||C_k|| - ||c_{j,k}|| |, shrunk by a
             # float32 margin so it never exceeds the computed distance
             pos = np.sqrt(np.maximum(q[cand] + (xx - margin), 0.0))
-            cn = self._cnorm[cand]  # (m, K)
+            cn = self._cnorm[cand].astype(np.float32)  # (m, K)
             Cn = np.sqrt(np.einsum("kd,kd->k", C, C))
-            gap = np.maximum(np.abs(cn - Cn) - 1e-5 * (cn + Cn), 0.0)
+            # float16 rounding is within 2**-11 of the norm, float32's within 1e-5: 1e-3 covers both
+            gap = np.maximum(np.abs(cn - Cn) - np.float32(1e-3) * (cn + Cn), 0.0)
+            gap[~np.isfinite(gap)] = 0.0  # inf: a norm float16 cannot hold bounds nothing
             lb = (self.alpha[0] * pos + gap @ self.alpha[1:]) * (1 - 1e-4)
             keep = lb <= upper
             if keep.sum() > 64:  # still many: tighten U on the most promising few, then filter
@@ -448,20 +452,27 @@ class GWRReplay:
     def _alloc_nodes(self, cap: int) -> None:
         """Fresh node arrays of ``cap`` rows (see :data:`_NODE_ARRAYS`)."""
         d, K = self.state_dim, self.K
-        self._w = np.zeros((cap, d), np.float32)  # positions w_j
+        # positions w_j, transposed: the pre-filter's product x @ w^T then runs over d long
+        # contiguous rows, several times faster than over N rows of d (measured: 4x at d=17,
+        # 7x at d=4); rows are gathered by _pos
+        self._wT = np.zeros((d, cap), np.float32)
         self._ctx = np.zeros((cap, K, d), self._ctx_dtype)  # contexts c_{j,1..K}
         self._h = np.ones(cap, np.float32)  # habituation
         self._done = np.zeros(cap, np.float32)  # done estimates d_j (Eqs. 1-2)
         self._sqn = np.zeros(cap, np.float32)  # ||w_j||^2, for the BMU pre-filter
-        self._cnorm = np.zeros((cap, K), np.float32)  # ||c_{j,k}||, for its second bound
+        # ||c_{j,k}||, for the search's second bound: float16 is enough for a bound (it is
+        # widened by float16's rounding; one too large for float16 is inf and bounds nothing)
+        self._cnorm = np.zeros((cap, K), np.float16)
         self._src_list = np.zeros(cap, np.int32)  # nodes with an outgoing temporal edge
 
     def _grow_nodes(self, need: int) -> None:
         old, new = len(self._h), grown(len(self._h), need)
         keep = {k: getattr(self, k) for k in _NODE_ARRAYS}
+        wT = self._wT
         self._alloc_nodes(new)
         for k, arr in keep.items():
             getattr(self, k)[:old] = arr
+        self._wT[:, :old] = wT
         self.temporal.grow_nodes(new)
         self.neighbours.grow_nodes(new)
 
@@ -469,7 +480,7 @@ class GWRReplay:
         if self.n == len(self._h):
             self._grow_nodes(self.n + 1)
         r = self.n
-        self._w[r] = x
+        self._wT[:, r] = x
         self._ctx[r] = C  # c_{r,k} = C_k
         self._h[r] = 1.0
         self._done[r] = done  # Eq. 2
@@ -479,13 +490,17 @@ class GWRReplay:
 
     def _refresh_rows(self, rows: np.ndarray) -> None:
         """Rows ``rows`` moved: update ``||w||^2`` and the context norms (of the stored values)."""
-        w = self._w[rows]
+        w = self._wT[:, rows].T
         sq = np.einsum("md,md->m", w, w)
         self._sqn[rows] = sq
         if self.K:
             c = self._ctx[rows].astype(np.float32)
             self._cnorm[rows] = np.sqrt(np.einsum("mkd,mkd->mk", c, c))
         self._max_sqn = max(self._max_sqn, float(sq.max()))
+
+    def _pos(self, rows: np.ndarray) -> np.ndarray:
+        """Positions of ``rows`` as an (m, d) C-ordered array."""
+        return np.ascontiguousarray(self._wT[:, rows].T)
 
     def _out_count(self, j: int) -> int:
         """sum_i T^C[j, i]: the transitions linked out of ``j``."""
@@ -546,6 +561,7 @@ class GWRReplay:
                 if k != "_src_list":
                     arr = getattr(self, k)
                     arr[r] = arr[last]
+            self._wT[:, r] = self._wT[:, last]
             if T.deg[last] > 0:
                 self._src_list[self._source_pos(last)] = r
             T.move_node(last, r)
@@ -576,7 +592,7 @@ class GWRReplay:
         ids = sorted(self._chains)
         chains = [self._chains[i] for i in ids]
         arrays: dict[str, np.ndarray] = {
-            "w": self._w[:n],
+            "w": self.positions,
             "ctx": self._ctx[:n],
             "h": self._h[:n],
             "done": self._done[:n],
@@ -666,7 +682,7 @@ class GWRReplay:
                 raise ValueError("capacities smaller than the contents")
             mem._alloc_nodes(node_cap)
             mem.n = n
-            mem._w[:n], mem._ctx[:n] = arrays["w"], arrays["ctx"]
+            mem._wT[:, :n], mem._ctx[:n] = arrays["w"].T, arrays["ctx"]
             mem._h[:n], mem._done[:n] = arrays["h"], arrays["done"]
             mem.temporal.restore("t_", arrays, n, node_cap)
             if version == 1:

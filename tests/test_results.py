@@ -1,0 +1,28 @@
+"""results: which config entries make a setting, and what older run folders meant."""
+
+from mapreplay.config import GWR_KEYS, TrainConfig
+from mapreplay.results import GWR_ONLY, run_config, signature
+
+
+def _fifo(**kw):
+    return {**TrainConfig(memory="fifo").to_dict(), **kw}
+
+
+def test_fifo_baselines_differing_only_in_gwr_settings_are_one_setting():
+    base = _fifo()
+    assert set(GWR_KEYS) <= GWR_ONLY  # every GWR-R keyword, strict_habituation included
+    for key, other in (("strict_habituation", True), ("context_dtype", "float16"), ("sampling", "edge-count")):
+        assert signature(_fifo(**{key: other})) == signature(base), key
+
+
+def test_gwr_runs_differing_in_a_gwr_setting_are_two_settings():
+    gwr = TrainConfig(memory="gwr").to_dict()
+    assert signature({**gwr, "strict_habituation": True}) != signature(gwr)
+    assert signature({**gwr, "context_dtype": "float16"}) != signature({**gwr, "context_dtype": "float32"})
+
+
+def test_a_run_recorded_before_context_dtype_existed_held_float32_contexts():
+    old = TrainConfig(memory="gwr").to_dict()
+    del old["context_dtype"]
+    assert run_config({"config": old})["context_dtype"] == "float32"
+    assert signature(run_config(old)) == signature({**old, "context_dtype": "float32"})
