@@ -1,4 +1,4 @@
-"""The ``mapreplay`` command: ``train | compare | demo | bench | sweep | plot``.
+"""The ``mapreplay`` command: ``train | compare | demo | bench | sweep | plot | inspect``.
 
 Bad arguments end with one line on stderr, ``mapreplay: error: ...``, and exit code 2."""
 
@@ -28,6 +28,7 @@ commands:
   bench    run a benchmark: bench memory|overhead [ARGS]
   sweep    run a grid of runs (mapreplay sweep --help)
   plot     the paper's figures and tables from run folders (mapreplay plot --help)
+  inspect  what a memory file or a run folder's memory holds: kind, parameters, sizes, bytes by part
 """
 
 EXIT_USAGE = 2
@@ -51,6 +52,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "bench": _bench,
         "sweep": _sweep,
         "plot": _plot,
+        "inspect": _inspect,
     }
     if cmd not in commands:
         return _error(f"unknown command {cmd!r}; choose one of {', '.join(commands)}")
@@ -298,6 +300,23 @@ def print_comparison(gwr_dir: Path, fifo_dir: Path, elapsed: float | None = None
 
 # ------------------------------------------------------------------------------------------------
 # demo, bench, sweep, plot
+
+
+def _inspect(args: list[str]) -> int:
+    """Print what a memory file (.npz) or a run folder's memory holds."""
+    import argparse
+
+    from mapreplay.memory.base import MemoryFileError
+    from mapreplay.memory.report import describe
+
+    p = argparse.ArgumentParser(prog="mapreplay inspect", description=_inspect.__doc__)
+    p.add_argument("path", help="a memory .npz, or a run folder (its memory.npz or newest checkpoint's)")
+    ns = _parse(p, args)
+    try:
+        print(describe(ns.path))
+    except (FileNotFoundError, MemoryFileError) as exc:
+        raise UsageError(str(exc)) from None
+    return 0
 
 
 def _demo(args: list[str]) -> int:

@@ -200,6 +200,24 @@ def load_npz(path: str | os.PathLike[str], kind: str) -> tuple[dict[str, Any], d
     return meta, arrays
 
 
+def load_npz_header(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Only the JSON header of a memory file (its other members are not read)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if "meta" not in data.files:
+                raise MemoryFileError(f"{str(path)!r} is not a mapreplay memory file (no header)")
+            meta = json.loads(str(data["meta"]))
+    except FileNotFoundError:
+        raise
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
+        if isinstance(exc, MemoryFileError):
+            raise
+        raise MemoryFileError(f"{str(path)!r} is not a readable memory file ({exc})") from exc
+    if not isinstance(meta, dict):
+        raise MemoryFileError(f"{str(path)!r} has a damaged header")
+    return meta
+
+
 def require_arrays(
     path: Any, arrays: dict[str, np.ndarray], shapes: dict[str, tuple[int | None, ...]]
 ) -> None:

@@ -1,0 +1,76 @@
+"""What a saved memory holds, in words: ``mapreplay inspect PATH``.
+
+``PATH`` is a memory file (``.npz``) or a run folder (its final ``memory.npz``, else the one of
+its newest checkpoint). The file's header names its kind; the memory is loaded (an older format
+migrated) and described: kind and parameters, sizes, and bytes by part.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from mapreplay.memory.base import MemoryFileError, load_npz_header
+from mapreplay.memory.fifo import FIFOReplay
+from mapreplay.memory.gwr import GWRReplay
+
+KINDS: dict[str, Any] = {GWRReplay.KIND: GWRReplay, FIFOReplay.KIND: FIFOReplay}
+
+
+def memory_file(path: str | os.PathLike[str]) -> Path:
+    """The memory file ``path`` names: itself, or a run folder's final or newest checkpoint's."""
+    path = Path(path).expanduser()
+    if path.is_file():
+        return path
+    if not path.is_dir():
+        raise FileNotFoundError(f"{str(path)!r} is neither a memory file nor a run folder")
+    if (path / "memory.npz").is_file():
+        return path / "memory.npz"
+    checkpoints = sorted(p for p in path.glob("checkpoint-*") if (p / "memory.npz").is_file())
+    if checkpoints:
+        return checkpoints[-1] / "memory.npz"
+    raise FileNotFoundError(
+        f"{str(path)!r} holds no memory.npz (a run folder has one when it finishes or checkpoints)"
+    )
+
+
+def load_memory(path: str | os.PathLike[str]) -> Any:
+    """The memory saved at ``path`` (a file or a run folder), whatever its kind."""
+    file = memory_file(path)
+    kind = load_npz_header(file).get("kind")
+    cls = KINDS.get(str(kind))
+    if cls is None:
+        raise MemoryFileError(f"{str(file)!r} holds a {kind!r}; known kinds: {', '.join(KINDS)}")
+    return cls.load(file)
+
+
+def describe(path: str | os.PathLike[str]) -> str:
+    """The text ``mapreplay inspect`` prints."""
+    file = memory_file(path)
+    version = load_npz_header(file).get("version")
+    mem = load_memory(file)
+    n = len(mem)
+    lines = [
+        f"{file} (format version {version})",
+        f"kind: {type(mem).__name__} (state_dim {mem.state_dim}, action_dim {mem.action_dim})",
+    ]
+    if isinstance(mem, GWRReplay):
+        lines.append("parameters: " + ", ".join(f"{k}={v}" for k, v in mem.params.items()))
+        lines.append(
+            f"nodes: {n:,}; temporal edges: {mem.num_edges:,}; neighbourhood edges: "
+            f"{mem.neighbours.count:,}; linked transitions: {mem.num_transitions:,}"
+        )
+        unit = "node"
+    else:
+        params = {"capacity": mem.capacity}
+        params.update({k: getattr(mem, k) for k in ("compact",) if hasattr(mem, k)})
+        lines.append("parameters: " + ", ".join(f"{k}={v}" for k, v in params.items()))
+        lines.append(f"rows: {n:,}")
+        unit = "row"
+    total = mem.nbytes
+    lines.append(f"bytes: {total:,} ({total / 2**20:.2f} MiB), {total / max(n, 1):.1f} per {unit}")
+    for part, b in mem.memory_report().items():
+        share = 100 * b / max(total, 1)
+        lines.append(f"  {part:<28} {b:>14,}  {share:5.1f} %  {b / max(n, 1):8.1f} per {unit}")
+    return "\n".join(lines)
