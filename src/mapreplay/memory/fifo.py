@@ -1,6 +1,9 @@
 """The baseline: the standard DDPG replay buffer (sfujim/TD3 ``utils.ReplayBuffer``), first in,
-first out past ``capacity`` rows. Storage grows by doubling up to ``capacity``, so ``nbytes``
-is what the buffer really holds rather than a 1M-row allocation on the first step."""
+first out past ``capacity`` rows. Storage grows by :data:`base.GROWTH` up to ``capacity``, so
+``nbytes`` is what the buffer really holds rather than a 1M-row allocation on the first step.
+
+``compact=True`` stores each state once (:class:`rows.ChainedRows`), like Stable-Baselines3's
+``optimize_memory_usage`` but exact at episode ends: it samples the same batches, bit for bit."""
 
 from __future__ import annotations
 
@@ -15,51 +18,69 @@ from mapreplay.memory.base import (
     check_batch_size,
     check_dim,
     check_done,
+    check_format_version,
     check_scalar,
     check_vector,
     load_npz,
-    require_arrays,
     rng_from_json,
     rng_state_json,
     save_npz_atomic,
 )
+from mapreplay.memory.rows import ChainedRows, Rows
 
-_FIELDS = ("states", "actions", "next_states", "rewards", "dones")
+FORMAT_VERSION = 2  # 2: the "compact" layout; version 1 (plain rows only) still loads
 
 
 class FIFOReplay:
     """Uniform replay over the last ``capacity`` transitions."""
 
     KIND = "mapreplay.FIFOReplay"
-    states: np.ndarray
-    actions: np.ndarray
-    next_states: np.ndarray
-    rewards: np.ndarray
-    dones: np.ndarray
 
-    def __init__(self, state_dim: int, action_dim: int, capacity: int = 1_000_000, seed: int | None = 0):
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        capacity: int = 1_000_000,
+        seed: int | None = 0,
+        *,
+        compact: bool = False,
+    ):
         self.state_dim = check_dim("state_dim", state_dim)
         self.action_dim = check_dim("action_dim", action_dim)
         self.capacity = check_dim("capacity", capacity)
+        if not isinstance(compact, bool):
+            raise ValueError(f"compact must be True or False; got {compact!r}")
+        self.compact = compact
         self.rng = np.random.default_rng(seed)
         self.ptr = 0  # next row to write
         self.size = 0  # rows in use
-        self._alloc(min(self.capacity, 1024))
+        store = ChainedRows if compact else Rows
+        self.rows: Rows | ChainedRows = store(self.state_dim, self.action_dim, self.capacity)
 
-    def _alloc(self, rows: int) -> None:
-        d, a = self.state_dim, self.action_dim
-        new = {
-            "states": np.zeros((rows, d), np.float32),
-            "actions": np.zeros((rows, a), np.float32),
-            "next_states": np.zeros((rows, d), np.float32),
-            "rewards": np.zeros((rows, 1), np.float32),
-            "dones": np.zeros((rows, 1), np.float32),
-        }
-        for name, arr in new.items():
-            old = getattr(self, name, None)
-            if old is not None:
-                arr[: self.size] = old[: self.size]
-            setattr(self, name, arr)
+    # the plain layout's arrays (allocated rows, used or not), as before the row stores
+    @property
+    def states(self) -> np.ndarray:
+        return self.rows.states
+
+    @property
+    def actions(self) -> np.ndarray:
+        return self.rows.actions
+
+    @property
+    def rewards(self) -> np.ndarray:
+        return self.rows.rewards
+
+    @property
+    def next_states(self) -> np.ndarray:
+        if isinstance(self.rows, ChainedRows):
+            raise AttributeError("a compact FIFOReplay keeps no next_states array; sample() gives them")
+        return self.rows.next_states
+
+    @property
+    def dones(self) -> np.ndarray:
+        if isinstance(self.rows, ChainedRows):
+            raise AttributeError("a compact FIFOReplay keeps no dones array; sample() gives them")
+        return self.rows.dones
 
     def add(self, state: Any, action: Any, next_state: Any, reward: float, done: float) -> None:
         """Store one transition; ``done`` is ``terminated`` (bootstrapping stops)."""
@@ -67,13 +88,9 @@ class FIFOReplay:
         a = check_vector("action", action, self.action_dim)
         s2 = check_vector("next_state", next_state, self.state_dim)
         r = check_scalar("reward", reward)
-        d = check_done(done)
-        if self.ptr == len(self.states) and self.size < self.capacity:
-            self._alloc(min(self.capacity, 2 * len(self.states)))
-        i = self.ptr
-        self.states[i], self.actions[i], self.next_states[i] = s, a, s2
-        self.rewards[i, 0], self.dones[i, 0] = r, d
-        self.ptr = (i + 1) % self.capacity
+        d = 1.0 if check_done(done) else 0.0  # -0.0 too becomes 0.0: both layouts give the same bits
+        self.rows.put(self.ptr, s, a, s2, r, d, self.size)
+        self.ptr = (self.ptr + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
     def sample(self, batch_size: int) -> Batch:
@@ -81,10 +98,7 @@ class FIFOReplay:
         batch_size = check_batch_size(batch_size)
         if self.size == 0:
             raise ValueError("cannot sample from an empty FIFOReplay: add at least one transition first")
-        idx = self.rng.integers(0, self.size, size=batch_size)
-        return Batch(
-            self.states[idx], self.actions[idx], self.next_states[idx], self.rewards[idx], self.dones[idx]
-        )
+        return self.rows.gather(self.rng.integers(0, self.size, size=batch_size))
 
     def __len__(self) -> int:
         return self.size
@@ -92,49 +106,59 @@ class FIFOReplay:
     @property
     def nbytes(self) -> int:
         """Bytes held by the buffer's arrays (allocated rows, used or not)."""
-        return sum(getattr(self, f).nbytes for f in _FIELDS)
+        return self.rows.nbytes
+
+    def memory_report(self) -> dict[str, int]:
+        """``nbytes`` by part: each field of the rows in use, then ``"unused capacity"``
+        (allocated, not yet holding data); compact adds ``"next-state index"`` (the side
+        table's row numbers), and its "next states" and "dones" are the side table's."""
+        return self.rows.report(self.size)
 
     def save(self, path: str | os.PathLike[str]) -> None:
-        meta = {
+        """Write the rows in use, the ring position and the generator state to ``path``."""
+        meta: dict[str, Any] = {
             "kind": self.KIND,
-            "version": 1,
+            "version": FORMAT_VERSION,
             "state_dim": self.state_dim,
             "action_dim": self.action_dim,
             "capacity": self.capacity,
+            "compact": self.compact,
             "ptr": self.ptr,
             "size": self.size,
             "rng": rng_state_json(self.rng),
         }
-        save_npz_atomic(path, meta, {f: getattr(self, f)[: self.size] for f in _FIELDS})
+        if isinstance(self.rows, ChainedRows):
+            meta["side_slots"] = self.rows.slots  # allocated entries, so nbytes survives a load
+        save_npz_atomic(path, meta, self.rows.to_arrays(self.size))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> FIFOReplay:
+        """A buffer saved by :meth:`save` (format 2) or by mapreplay before the compact layout
+        (format 1, plain rows), continuing exactly where it was."""
         meta, arrays = load_npz(path, cls.KIND)
+        version = check_format_version(path, meta, cls.KIND, FORMAT_VERSION)
         try:
-            mem = cls(meta["state_dim"], meta["action_dim"], meta["capacity"])
-            size, ptr = int(meta["size"]), int(meta["ptr"])
+            compact = meta["compact"] if version >= 2 else False
+            if not isinstance(compact, bool):
+                raise ValueError(f"compact must be true or false, not {compact!r}")
+            mem = cls(meta["state_dim"], meta["action_dim"], meta["capacity"], compact=compact)
+            size, ptr = meta["size"], meta["ptr"]
+            if not all(isinstance(x, int) and not isinstance(x, bool) for x in (size, ptr)):
+                raise ValueError(f"size and ptr must be integers, not {size!r} and {ptr!r}")
             rng = rng_from_json(meta["rng"])
         except (KeyError, TypeError, ValueError) as exc:
             raise MemoryFileError(f"{str(path)!r} has an invalid FIFOReplay header ({exc})") from exc
-        d, a = mem.state_dim, mem.action_dim
-        require_arrays(
-            path,
-            arrays,
-            {
-                "states": (size, d),
-                "actions": (size, a),
-                "next_states": (size, d),
-                "rewards": (size, 1),
-                "dones": (size, 1),
-            },
-        )
-        if not 0 <= ptr < max(mem.capacity, 1) or size > mem.capacity:
+        cap = mem.capacity
+        if not 0 <= size <= cap or not 0 <= ptr < cap or (size < cap and ptr != size):
             raise MemoryFileError(
-                f"{str(path)!r}: ptr {ptr} / size {size} do not fit capacity {mem.capacity}"
+                f"{str(path)!r}: ptr {ptr} / size {size} do not fit capacity {cap} "
+                "(expected 0 <= size <= capacity, and ptr = size until the buffer is full)"
             )
-        rows = min(mem.capacity, max(1024, 1 << max(size - 1, 0).bit_length()))
-        mem._alloc(rows)
-        for f in _FIELDS:
-            getattr(mem, f)[:size] = arrays[f]
+        d, a = mem.state_dim, mem.action_dim
+        if compact:
+            slots = meta.get("side_slots")
+            mem.rows = ChainedRows.from_arrays(path, arrays, d, a, cap, size, ptr, slots)
+        else:
+            mem.rows = Rows.from_arrays(path, arrays, d, a, cap, size)
         mem.size, mem.ptr, mem.rng = size, ptr, rng
         return mem

@@ -1,0 +1,302 @@
+"""Where FIFOReplay and ReservoirReplay keep their transitions: row stores that grow by
+:data:`base.GROWTH` up to ``capacity``, gather sampled rows into a :class:`Batch`, count their
+bytes by part, and turn into (and back from) the arrays of a memory file.
+
+- :class:`Rows`: one row per transition, all five fields (the standard buffer).
+- :class:`ChainedRows`: a FIFO ring that stores each state once (``FIFOReplay(compact=True)``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from mapreplay.memory.base import Batch, MemoryFileError, grown, require_arrays
+
+INITIAL_ROWS = 1024  # rows allocated by a new store (fewer if capacity is smaller)
+
+
+def allocated_rows(capacity: int, size: int) -> int:
+    """The rows a store that has been filled to ``size`` has allocated; a loaded store
+    allocates the same, so ``nbytes`` does not change across a save and load."""
+    return min(capacity, grown(min(capacity, INITIAL_ROWS), size))
+
+
+def require_dtypes(path: Any, arrays: dict[str, np.ndarray], dtypes: dict[str, Any]) -> None:
+    for name, dtype in dtypes.items():
+        if arrays[name].dtype != np.dtype(dtype):
+            raise MemoryFileError(
+                f"{str(path)!r}: array {name!r} has dtype {arrays[name].dtype}, expected {np.dtype(dtype)}"
+            )
+
+
+def _grow(arr: np.ndarray, rows: int) -> np.ndarray:
+    new = np.zeros((rows, *arr.shape[1:]), arr.dtype)
+    new[: len(arr)] = arr
+    return new
+
+
+class Rows:
+    """One row per transition: ``states (n, d)``, ``actions (n, A)``, ``next_states (n, d)``,
+    ``rewards (n, 1)``, ``dones (n, 1)``, all float32 (the layout of sfujim/TD3's buffer)."""
+
+    FIELDS = ("states", "actions", "next_states", "rewards", "dones")
+
+    def __init__(self, state_dim: int, action_dim: int, capacity: int, size: int = 0):
+        self.state_dim, self.action_dim, self.capacity = state_dim, action_dim, capacity
+        n = allocated_rows(capacity, size)
+        self.states = np.zeros((n, state_dim), np.float32)
+        self.actions = np.zeros((n, action_dim), np.float32)
+        self.next_states = np.zeros((n, state_dim), np.float32)
+        self.rewards = np.zeros((n, 1), np.float32)
+        self.dones = np.zeros((n, 1), np.float32)
+
+    def __len__(self) -> int:
+        """Allocated rows."""
+        return len(self.states)
+
+    def put(
+        self, i: int, s: np.ndarray, a: np.ndarray, s2: np.ndarray, r: float, d: float, size: int
+    ) -> None:
+        """Write row ``i`` (``size``: the rows in use before this write; unused here)."""
+        if i >= len(self):
+            rows = min(self.capacity, grown(len(self), i + 1))
+            for f in self.FIELDS:
+                setattr(self, f, _grow(getattr(self, f), rows))
+        self.states[i], self.actions[i], self.next_states[i] = s, a, s2
+        self.rewards[i, 0], self.dones[i, 0] = r, d
+
+    def gather(self, idx: np.ndarray) -> Batch:
+        return Batch(
+            self.states[idx], self.actions[idx], self.next_states[idx], self.rewards[idx], self.dones[idx]
+        )
+
+    @property
+    def nbytes(self) -> int:
+        return sum(getattr(self, f).nbytes for f in self.FIELDS)
+
+    def report(self, size: int) -> dict[str, int]:
+        """Bytes by part: the ``size`` rows in use, then the allocated rows not in use."""
+        d, a = self.state_dim, self.action_dim
+        f32 = 4
+        return {
+            "states": size * d * f32,
+            "actions": size * a * f32,
+            "next states": size * d * f32,
+            "rewards": size * f32,
+            "dones": size * f32,
+            "unused capacity": (len(self) - size) * (2 * d + a + 2) * f32,
+        }
+
+    def to_arrays(self, size: int) -> dict[str, np.ndarray]:
+        """The rows in use, for a memory file."""
+        return {f: getattr(self, f)[:size] for f in self.FIELDS}
+
+    @classmethod
+    def from_arrays(
+        cls, path: Any, arrays: dict[str, np.ndarray], state_dim: int, action_dim: int, capacity: int,
+        size: int,
+    ) -> Rows:  # fmt: skip
+        """The store :meth:`to_arrays` wrote; ``MemoryFileError`` for a wrong shape or dtype."""
+        d, a = state_dim, action_dim
+        shapes = {"states": (size, d), "actions": (size, a), "next_states": (size, d),
+                  "rewards": (size, 1), "dones": (size, 1)}  # fmt: skip
+        require_arrays(path, arrays, shapes)
+        require_dtypes(path, arrays, dict.fromkeys(shapes, np.float32))
+        dones = arrays["dones"]
+        if not np.isin(dones, (0.0, 1.0)).all():
+            raise MemoryFileError(f"{str(path)!r}: dones must be 0 or 1")
+        rows = cls(d, a, capacity, size)
+        for f in cls.FIELDS:
+            getattr(rows, f)[:size] = arrays[f]
+        return rows
+
+
+class ChainedRows:
+    """A FIFO ring that stores each state once: row ``i``'s next state is the state of row
+    ``(i + 1) % capacity``, the transition added after it, unless row ``i`` ends a chain.
+
+    A chain ends where the next add does not start from this row's next state (a new episode,
+    after a termination or a truncation) or where no next add has come yet (the newest row).
+    Those rows, usually one in an episode's length, keep their next state and done flag in a side
+    table: ``side_rows`` (the row numbers), ``side_next (m, d)``, ``side_dones`` (uint8). A
+    done row always ends a chain (the next add starts a new episode), so the per-row arrays
+    are only ``states``, ``actions`` and ``rewards``: no done flag or next-state field per row.
+
+    The side table is sorted by row number, as a gap buffer: ``[0, nf)`` holds the rows of the
+    ring's current pass (row numbers up to the newest row), ``[m - nb, m)`` the older rows of the
+    previous pass, still alive above the newest. An add pushes the new row at the end of the
+    first part and drops the overwritten row from the start of the second, so both are O(1);
+    when the write position wraps to row 0 the first part moves to the end (once a pass).
+    A sample finds its rows in both parts by binary search.
+    """
+
+    INITIAL_SLOTS = 16
+
+    def __init__(
+        self, state_dim: int, action_dim: int, capacity: int, size: int = 0, slots: int | None = None
+    ):
+        self.state_dim, self.action_dim, self.capacity = state_dim, action_dim, capacity
+        n = allocated_rows(capacity, size)
+        self.states = np.zeros((n, state_dim), np.float32)
+        self.actions = np.zeros((n, action_dim), np.float32)
+        self.rewards = np.zeros((n, 1), np.float32)
+        m = min(capacity, self.INITIAL_SLOTS) if slots is None else slots
+        self.index_dtype = np.dtype(np.int32 if capacity <= np.iinfo(np.int32).max else np.int64)
+        self.side_rows = np.zeros(m, self.index_dtype)
+        self.side_next = np.zeros((m, state_dim), np.float32)
+        self.side_dones = np.zeros(m, np.uint8)
+        self.nf = 0  # side entries of the current pass, at the front
+        self.nb = 0  # side entries of the previous pass, at the back
+
+    def __len__(self) -> int:
+        """Allocated rows."""
+        return len(self.states)
+
+    @property
+    def slots(self) -> int:
+        """Allocated side-table entries."""
+        return len(self.side_rows)
+
+    @property
+    def chain_ends(self) -> int:
+        """Side-table entries in use."""
+        return self.nf + self.nb
+
+    def put(
+        self, i: int, s: np.ndarray, a: np.ndarray, s2: np.ndarray, r: float, d: float, size: int
+    ) -> None:
+        """Write row ``i``, the ring's write position, when ``size`` rows are in use."""
+        cap, m = self.capacity, self.slots
+        if size and cap > 1:  # the newest row, (i - 1) % cap, is pending at the front's end
+            j = self.nf - 1
+            # bit for bit: a chained next state is read back from this row's state
+            if not self.side_dones[j] and self.side_next[j].tobytes() == s.tobytes():
+                self.nf -= 1
+        if i == 0 and size:  # a new pass: every entry so far is of the previous one
+            assert self.nb == 0
+            self.side_rows[m - self.nf :] = self.side_rows[: self.nf]
+            self.side_next[m - self.nf :] = self.side_next[: self.nf]
+            self.side_dones[m - self.nf :] = self.side_dones[: self.nf]
+            self.nf, self.nb = 0, self.nf
+        if size == cap and self.nb and self.side_rows[m - self.nb] == i:
+            self.nb -= 1  # row i, the oldest, is overwritten: its entry goes with it
+        if i >= len(self):
+            rows = min(cap, grown(len(self), i + 1))
+            self.states, self.actions = _grow(self.states, rows), _grow(self.actions, rows)
+            self.rewards = _grow(self.rewards, rows)
+        if self.chain_ends == m:
+            self._grow_side(min(cap, grown(m, m + 1)))
+        self.states[i], self.actions[i], self.rewards[i, 0] = s, a, r
+        j = self.nf
+        self.side_rows[j], self.side_next[j], self.side_dones[j] = i, s2, d
+        self.nf += 1
+
+    def _grow_side(self, m: int) -> None:
+        nf, nb, old = self.nf, self.nb, self.slots
+        for name in ("side_rows", "side_next", "side_dones"):
+            arr = getattr(self, name)
+            new = np.zeros((m, *arr.shape[1:]), arr.dtype)
+            new[:nf] = arr[:nf]
+            new[m - nb :] = arr[old - nb :]
+            setattr(self, name, new)
+
+    def _find(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For each row in ``idx``: whether it ends a chain, and its side-table entry."""
+        hit = np.zeros(len(idx), bool)
+        slot = np.zeros(len(idx), np.intp)
+        m = self.slots
+        for lo, n in ((0, self.nf), (m - self.nb, self.nb)):
+            if n == 0:
+                continue
+            part = self.side_rows[lo : lo + n]
+            pos = np.minimum(np.searchsorted(part, idx), n - 1)
+            found = part[pos] == idx
+            hit |= found
+            slot[found] = lo + pos[found]
+        return hit, slot
+
+    def gather(self, idx: np.ndarray) -> Batch:
+        hit, slot = self._find(idx)
+        succ = np.where(hit, 0, (idx + 1) % self.capacity)  # row 0 is a stand-in for chain ends
+        next_states = self.states[succ]
+        next_states[hit] = self.side_next[slot[hit]]
+        dones = np.zeros((len(idx), 1), np.float32)
+        dones[hit, 0] = self.side_dones[slot[hit]]
+        return Batch(self.states[idx], self.actions[idx], next_states, self.rewards[idx], dones)
+
+    @property
+    def nbytes(self) -> int:
+        arrays = (self.states, self.actions, self.rewards, self.side_rows, self.side_next, self.side_dones)
+        return sum(x.nbytes for x in arrays)
+
+    def _slot_bytes(self) -> int:
+        return self.state_dim * 4 + self.index_dtype.itemsize + 1
+
+    def report(self, size: int) -> dict[str, int]:
+        """Bytes by part: per-row fields of the ``size`` rows in use, side-table entries in use,
+        then the rows and side-table entries allocated but not in use."""
+        d, a, k = self.state_dim, self.action_dim, self.chain_ends
+        return {
+            "states": size * d * 4,
+            "actions": size * a * 4,
+            "next states": k * d * 4,
+            "rewards": size * 4,
+            "dones": k * 1,
+            "next-state index": k * self.index_dtype.itemsize,
+            "unused capacity": (len(self) - size) * (d + a + 1) * 4 + (self.slots - k) * self._slot_bytes(),
+        }
+
+    def to_arrays(self, size: int) -> dict[str, np.ndarray]:
+        """The rows in use and the side table in row order (front, then back), for a file."""
+        m, nf, nb = self.slots, self.nf, self.nb
+        return {
+            "states": self.states[:size],
+            "actions": self.actions[:size],
+            "rewards": self.rewards[:size],
+            "side_rows": np.concatenate([self.side_rows[:nf], self.side_rows[m - nb :]]).astype(np.int64),
+            "side_next_states": np.concatenate([self.side_next[:nf], self.side_next[m - nb :]]),
+            "side_dones": np.concatenate([self.side_dones[:nf], self.side_dones[m - nb :]]),
+        }
+
+    @classmethod
+    def from_arrays(
+        cls, path: Any, arrays: dict[str, np.ndarray], state_dim: int, action_dim: int, capacity: int,
+        size: int, ptr: int, slots: Any,
+    ) -> ChainedRows:  # fmt: skip
+        """The store :meth:`to_arrays` wrote, with ``slots`` side entries allocated;
+        ``MemoryFileError`` for a wrong shape or dtype or a side table that does not fit."""
+        d, a = state_dim, action_dim
+        require_arrays(path, arrays, {"states": (size, d), "actions": (size, a), "rewards": (size, 1),
+                                      "side_rows": (None,)})  # fmt: skip
+        k = len(arrays["side_rows"])
+        require_arrays(path, arrays, {"side_next_states": (k, d), "side_dones": (k,)})
+        require_dtypes(path, arrays, {"states": np.float32, "actions": np.float32, "rewards": np.float32,
+                                      "side_rows": np.int64, "side_next_states": np.float32,
+                                      "side_dones": np.uint8})  # fmt: skip
+        rows_at, dones = arrays["side_rows"], arrays["side_dones"]
+        newest = (ptr - 1) % capacity
+        problem = None
+        if isinstance(slots, bool) or not isinstance(slots, int) or not max(k, 1) <= slots <= capacity:
+            problem = f"side_slots {slots!r} is not between {max(k, 1)} (side_rows' length) and {capacity}"
+        elif k and ((rows_at < 0).any() or (rows_at >= size).any() or (np.diff(rows_at) <= 0).any()):
+            problem = f"side_rows must be distinct rows in [0, {size}) in increasing order"
+        elif size and newest not in rows_at:
+            problem = f"the newest row {newest} has no entry in side_rows (its next state is lost)"
+        elif not np.isin(dones, (0, 1)).all():
+            problem = "side_dones must be 0 or 1"
+        if problem:
+            raise MemoryFileError(f"{str(path)!r}: inconsistent index arrays of a compact FIFO: {problem}")
+        rows = cls(d, a, capacity, size, slots)
+        rows.states[:size], rows.actions[:size], rows.rewards[:size] = (
+            arrays["states"], arrays["actions"], arrays["rewards"])  # fmt: skip
+        nf = int(np.searchsorted(rows_at, newest, side="right")) if size else 0
+        nb = k - nf
+        for name, src in (("side_rows", rows_at), ("side_next", arrays["side_next_states"]),
+                          ("side_dones", dones)):  # fmt: skip
+            dst = getattr(rows, name)
+            dst[:nf] = src[:nf]
+            dst[slots - nb :] = src[nf:]
+        rows.nf, rows.nb = nf, nb
+        return rows
