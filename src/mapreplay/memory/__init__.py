@@ -1,7 +1,9 @@
-"""Replay memories: the map (GWR-R) and the FIFO baseline, behind one small protocol."""
+"""Replay memories: the map (GWR-R), the FIFO baseline and reservoir replay, behind one small
+protocol."""
 
 from mapreplay.memory.base import Batch, MemoryFileError, ReplayMemory
 from mapreplay.memory.fifo import FIFOReplay
 from mapreplay.memory.gwr import GWRReplay
+from mapreplay.memory.reservoir import ReservoirReplay
 
-__all__ = ["Batch", "FIFOReplay", "GWRReplay", "MemoryFileError", "ReplayMemory"]
+__all__ = ["Batch", "FIFOReplay", "GWRReplay", "MemoryFileError", "ReplayMemory", "ReservoirReplay"]
