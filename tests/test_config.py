@@ -2,10 +2,11 @@
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from mapreplay.config import GWR_KEYS, TrainConfig, env_spaces, make_memory
-from mapreplay.memory import FIFOReplay, GWRReplay
+from mapreplay.memory import FIFOReplay, GWRReplay, ReservoirReplay
 
 
 def test_defaults_are_the_papers():
@@ -53,7 +54,7 @@ def test_every_field_has_a_docstring_for_the_help():
         ({"eval_freq": 0}, "eval_freq must be a positive integer; got 0"),
         ({"batch_size": 0}, "batch_size must be a positive integer; got 0"),
         ({"seed": -3}, "seed must be a non-negative integer; got -3"),
-        ({"memory": "lru"}, "memory must be one of gwr, fifo; got 'lru'"),
+        ({"memory": "lru"}, "memory must be one of gwr, fifo, reservoir; got 'lru'"),
         ({"agent": "sac"}, "agent must be one of ddpg, sb3-ddpg, sb3-td3, sb3-sac; got 'sac'"),
         ({"discount": 1.5}, "discount must be in [0, 1]; got 1.5"),
         ({"tau": 0.0}, "tau must be in (0, 1]; got 0.0"),
@@ -104,6 +105,34 @@ def test_make_memory():
     assert isinstance(fifo, FIFOReplay) and fifo.capacity == 10 and len(fifo) == 0
     gwr = make_memory(TrainConfig(memory="gwr", activation_threshold=0.9), 4, 1)
     assert isinstance(gwr, GWRReplay) and gwr.a_T == 0.9 and len(gwr) == 2  # two start nodes
+    res = make_memory(TrainConfig(memory="reservoir", capacity=7, seed=3), 4, 1)
+    assert isinstance(res, ReservoirReplay) and (res.capacity, res.state_dim, res.action_dim) == (7, 4, 1)
+    assert res.rng.integers(1 << 30) == np.random.default_rng(3).integers(1 << 30)  # seeded from cfg.seed
+
+
+def test_reservoir_is_a_memory_choice_with_the_fifos_capacity():
+    assert TrainConfig(memory="reservoir", capacity=5000).validate(check_env=False).capacity == 5000
+    assert TrainConfig(memory="reservoir").capacity == 1_000_000  # the FIFO's default
+    with pytest.raises(ValueError, match="capacity must be a positive integer; got 0"):
+        TrainConfig(memory="reservoir", capacity=0).validate(check_env=False)
+
+
+def test_a_sweep_takes_the_reservoir(tmp_path, capsys):
+    from mapreplay import sweep as sw
+
+    cfg = tmp_path / "res.toml"
+    cfg.write_text(
+        'name = "res"\nseeds = [0, 1]\n\n[base]\nenv = "InvertedPendulum-v5"\nmax_timesteps = 300\n\n'
+        '[[settings]]\nname = "reservoir"\nmemory = "reservoir"\ncapacity = 100\n\n'
+        '[[settings]]\nname = "baseline"\nmemory = "fifo"\n'
+    )
+    assert sw.main([str(cfg), "--storage", str(tmp_path / "sweeps"), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "reservoir/InvertedPendulum-v5__reservoir__0" in out and "4 trials" in out
+    trials = sw.load_sweep(cfg, tmp_path / "sweeps").trials
+    res = [TrainConfig.from_dict(t.config).validate(check_env=False) for t in trials[:2]]
+    assert [(c.memory, c.capacity, c.seed) for c in res] == [("reservoir", 100, 0), ("reservoir", 100, 1)]
+    assert not (tmp_path / "sweeps").exists() or not any((tmp_path / "sweeps").rglob("*.csv"))
 
 
 def test_dict_round_trip_and_unknown_keys():

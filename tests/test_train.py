@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mapreplay.config import TrainConfig
-from mapreplay.memory import FIFOReplay, GWRReplay
+from mapreplay.memory import FIFOReplay, GWRReplay, ReservoirReplay
 from mapreplay.train import (
     CSV_COLUMNS,
     METRIC_COLUMNS,
@@ -69,6 +69,17 @@ def test_fifo_stores_every_step(runs):
     rows = read_metrics(runs["fifo"])
     assert [r["memory_size"] for r in rows] == [0, 120, 240, 300]
     assert [r["memory_bytes"] for r in rows] == [1024 * 44] * 4  # 1024 rows of (4+1+4+1+1) f32
+
+
+def test_reservoir_memory_run(tmp_path):
+    """--memory reservoir --capacity 200: full after 200 of the 300 steps, then a sample of all."""
+    run = train(small(tmp_path, "reservoir", capacity=200))
+    rows = read_metrics(run)
+    assert [r["memory_size"] for r in rows] == [0, 120, 200, 200]
+    assert [r["memory_bytes"] for r in rows] == [200 * 44] * 4  # 200 rows of (4+1+4+1+1) f32
+    mem = ReservoirReplay.load(run / "memory.npz")
+    assert (len(mem), mem.seen, mem.capacity) == (200, 300, 200)
+    assert json.loads((run / "summary.json").read_text())["memory"] == "reservoir"
 
 
 def test_time_split_is_recorded(runs):

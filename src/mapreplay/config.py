@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
-MEMORIES = ("gwr", "fifo")
+MEMORIES = ("gwr", "fifo", "reservoir")
 AGENTS = ("ddpg", "sb3-ddpg", "sb3-td3", "sb3-sac")  # sb3-*: Stable-Baselines3's, in this loop
 
 # the GWRReplay keyword arguments, in its signature's order, under the same names here
@@ -35,14 +35,14 @@ NON_RESULT_KEYS = ("runs_dir", "run_name", "progress", "checkpoint_every")
 
 @dataclass
 class TrainConfig:
-    """Train a DDPG agent from a replay memory (GWR-R or the FIFO baseline): Algorithm 1 of
-    Hafez et al. 2023 with the settings of its Table 1."""
+    """Train a DDPG agent from a replay memory (GWR-R, the FIFO baseline or reservoir replay):
+    Algorithm 1 of Hafez et al. 2023 with the settings of its Table 1."""
 
     # --- the task and the run ------------------------------------------------------------
     env: str = "InvertedPendulum-v5"
     """Gymnasium environment id (Box observations and actions)."""
-    memory: Literal["gwr", "fifo"] = "gwr"
-    """Replay memory: gwr (the map, GWR-R) or fifo (the baseline buffer)."""
+    memory: Literal["gwr", "fifo", "reservoir"] = "gwr"
+    """Replay memory: gwr (the map, GWR-R), fifo (the baseline) or reservoir (uniform over all steps)."""
     seed: int = 0
     """Seeds torch, numpy, the environment, its action space and the memory."""
     max_timesteps: int = 100_000
@@ -102,9 +102,9 @@ class TrainConfig:
     strict_habituation: bool = False
     """Insert only when h_b < h_T (the paper's text) instead of <= (Algorithm 2)."""
 
-    # --- FIFO ------------------------------------------------------------------------------
+    # --- FIFO and reservoir -----------------------------------------------------------------
     capacity: int = 1_000_000
-    """FIFO capacity in transitions (fifo only)."""
+    """Capacity in transitions of the fifo and reservoir memories (not gwr)."""
 
     # --- output -----------------------------------------------------------------------------
     runs_dir: str = "runs"
@@ -250,4 +250,8 @@ def make_memory(cfg: TrainConfig, state_dim: int, action_dim: int) -> Any:
         from mapreplay.memory import FIFOReplay
 
         return FIFOReplay(state_dim, action_dim, capacity=cfg.capacity, seed=cfg.seed)
+    if cfg.memory == "reservoir":
+        from mapreplay.memory import ReservoirReplay
+
+        return ReservoirReplay(state_dim, action_dim, capacity=cfg.capacity, seed=cfg.seed)
     raise ValueError(f"memory must be one of {', '.join(MEMORIES)}; got {cfg.memory!r}")
