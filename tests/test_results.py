@@ -11,7 +11,11 @@ def _fifo(**kw):
 def test_fifo_baselines_differing_only_in_gwr_settings_are_one_setting():
     base = _fifo()
     assert set(GWR_KEYS) <= GWR_ONLY  # every GWR-R keyword, strict_habituation included
-    for key, other in (("strict_habituation", True), ("context_dtype", "float16"), ("sampling", "edge-count")):
+    for key, other in (
+        ("strict_habituation", True),
+        ("context_dtype", "float16"),
+        ("sampling", "edge-count"),
+    ):
         assert signature(_fifo(**{key: other})) == signature(base), key
 
 
@@ -26,3 +30,11 @@ def test_a_run_recorded_before_context_dtype_existed_held_float32_contexts():
     del old["context_dtype"]
     assert run_config({"config": old})["context_dtype"] == "float32"
     assert signature(run_config(old)) == signature({**old, "context_dtype": "float32"})
+
+
+def test_reservoir_runs_are_their_own_setting_and_ignore_gwr_settings():
+    from mapreplay.results import setting_of
+
+    res = {**TrainConfig(memory="reservoir", capacity=5000).to_dict()}
+    assert setting_of(res).group == "reservoir" and setting_of(res).label == "reservoir 5000"
+    assert signature({**res, "activation_threshold": 0.5}) == signature(res)

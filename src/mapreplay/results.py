@@ -146,6 +146,12 @@ def setting_of(config: dict[str, Any], meta: dict[str, Any] | None = None) -> Se
         if isinstance(match, dict) and match.get("label"):
             return Setting("fifo", f"FIFO ≡ {match['label']}", math.nan)
         return Setting("fifo", f"FIFO {capacity}", float(capacity))
+    if memory == "reservoir":
+        capacity = int(config.get("capacity", 1_000_000))
+        match = meta.get("match")
+        if isinstance(match, dict) and match.get("label"):
+            return Setting("reservoir", f"reservoir ≡ {match['label']}", math.nan)
+        return Setting("reservoir", f"reservoir {capacity}", float(capacity))
     a_t = _num(config.get("activation_threshold"))
     h_t = _num(config.get("habituation_threshold"))
     # Section 5.2: each trial lowers one threshold and holds the other at 1.
@@ -177,7 +183,7 @@ GWR_ONLY = {
 def ignored_keys(config: dict[str, Any]) -> set[str]:
     """The config entries that do not change what a run computes: run plumbing, and the GWR-R
     settings of a FIFO run."""
-    return NOT_A_SETTING | (GWR_ONLY if config.get("memory") == "fifo" else set())
+    return NOT_A_SETTING | (GWR_ONLY if config.get("memory", "gwr") != "gwr" else set())
 
 
 def signature(config: dict[str, Any]) -> tuple[tuple[str, str], ...]:

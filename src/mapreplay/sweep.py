@@ -316,7 +316,7 @@ def check_same_config(t: Trial) -> None:
     changed sweep file (or two sweeps sharing ``results`` but not their meaning) is an error, not
     a silent reuse."""
     saved = run_config(read_json(t.run_dir / CONFIG_FILE))
-    skip = PLUMBING | (GWR_ONLY if t.config.get("memory") == "fifo" else set())
+    skip = PLUMBING | (GWR_ONLY if t.config.get("memory", "gwr") != "gwr" else set())
     diff = [
         k
         for k, v in t.config.items()

@@ -32,7 +32,16 @@ def test_inspect_a_gwr_file(tmp_path, capsys):
     total = mem.nbytes
     assert out[4] == f"bytes: {total:,} ({total / 2**20:.2f} MiB), {total / 5:.1f} per node"
     parts = [line.split()[0] for line in out[5:]]
-    assert parts == ["positions", "contexts", "node", "temporal", "neighbourhood", "search", "chains", "unused"]
+    assert parts == [
+        "positions",
+        "contexts",
+        "node",
+        "temporal",
+        "neighbourhood",
+        "search",
+        "chains",
+        "unused",
+    ]
     assert out[5] == f"  {'positions':<28} {40:>14,}  {100 * 40 / total:5.1f} %  {8.0:8.1f} per node"
 
 

@@ -14,8 +14,9 @@ from typing import Any
 from mapreplay.memory.base import MemoryFileError, load_npz_header
 from mapreplay.memory.fifo import FIFOReplay
 from mapreplay.memory.gwr import GWRReplay
+from mapreplay.memory.reservoir import ReservoirReplay
 
-KINDS: dict[str, Any] = {GWRReplay.KIND: GWRReplay, FIFOReplay.KIND: FIFOReplay}
+KINDS: dict[str, Any] = {k.KIND: k for k in (GWRReplay, FIFOReplay, ReservoirReplay)}
 
 
 def memory_file(path: str | os.PathLike[str]) -> Path:
@@ -64,7 +65,7 @@ def describe(path: str | os.PathLike[str]) -> str:
         unit = "node"
     else:
         params = {"capacity": mem.capacity}
-        params.update({k: getattr(mem, k) for k in ("compact",) if hasattr(mem, k)})
+        params.update({k: getattr(mem, k) for k in ("compact", "seen") if hasattr(mem, k)})
         lines.append("parameters: " + ", ".join(f"{k}={v}" for k, v in params.items()))
         lines.append(f"rows: {n:,}")
         unit = "row"
