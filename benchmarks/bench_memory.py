@@ -6,10 +6,11 @@ node, beside a FIFO holding N rows: the paper's baseline (``compact=False``) and
 FIFO that stores each state once. The stream is a random walk (step 0.1 per dimension), so
 almost every input becomes a node, as at a high activation threshold; a few states revisit old
 ground so that the update path is timed too. It also prints the map's bytes by part and the
-unused capacity averaged over the growth (sampled every 500 inputs).
+unused capacity averaged over the growth (sampled every 500 inputs). It does all this once with
+float32 contexts (the default) and once with float16.
 
     python benchmarks/bench_memory.py [--sizes 1000 10000 50000 100000] [--reps 400]
-        [--state-dim 17] [--action-dim 6] [--context-dtype float16|float32]
+        [--state-dim 17] [--action-dim 6] [--context-dtype float32 float16]
 
 Targets on a 2-core machine: add <= 0.5 ms at 50k nodes and <= 1 ms at 100k; sample(64) <= 3x
 the FIFO's and flat in N; bytes per node at 100k <= 388 (d=17, A=6) and <= 157 (d=4, A=1);
@@ -44,10 +45,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reps", type=int, default=400, help="timed calls per figure")
     ap.add_argument("--state-dim", type=int, default=17, help="d (HalfCheetah: 17, InvertedPendulum: 4)")
     ap.add_argument("--action-dim", type=int, default=6, help="A (HalfCheetah: 6, InvertedPendulum: 1)")
-    ap.add_argument("--context-dtype", choices=CONTEXT_DTYPES, default=None, help="default: GWRReplay's")
+    ap.add_argument(
+        "--context-dtype", choices=CONTEXT_DTYPES, nargs="+", default=["float32", "float16"],
+        help="one map per dtype, each timed beside the FIFOs (float32: GWRReplay's default)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     limit_threads(1)  # as in training: one BLAS thread (see mapreplay/threads.py)
+    for i, dtype in enumerate(args.context_dtype):
+        if i:
+            print()
+        bench(args, dtype)
+    return 0
+
+
+def bench(args: argparse.Namespace, context_dtype: str) -> None:
     D, A = args.state_dim, args.action_dim
 
     rng = np.random.default_rng(args.seed)
@@ -56,10 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     actions = rng.uniform(-1, 1, (total, A)).astype(np.float32)
     rewards = rng.standard_normal(total).astype(np.float32)
 
-    extra = {} if args.context_dtype is None else {"context_dtype": args.context_dtype}
     gwr = GWRReplay(
-        D, A, activation_threshold=0.95, habituation_threshold=1.0, context_depth=4, seed=0, **extra
-    )
+        D, A, activation_threshold=0.95, habituation_threshold=1.0, context_depth=4,
+        context_dtype=context_dtype, seed=0,
+    )  # fmt: skip
     fifo = FIFOReplay(D, A, seed=0)
     small = FIFOReplay(D, A, seed=0, compact=True)
     t = 0
@@ -75,7 +87,6 @@ def main(argv: list[str] | None = None) -> int:
             j = len(mem) % total
             mem.add(walk[j], actions[j], walk[j + 1], rewards[j], False)
 
-    t_grow = time.perf_counter()
     grow_s = 0.0
     print(
         f"GWR-R vs FIFO, d={D}, A={A}, K=4, a_T=0.95, h_T=1, contexts {gwr.params['context_dtype']}, "
@@ -120,7 +131,6 @@ def main(argv: list[str] | None = None) -> int:
         f"unused capacity over the growth: mean {100 * np.mean(unused):.1f} %, "
         f"max {100 * np.max(unused):.1f} % of nbytes ({len(unused)} samples)"
     )
-    return 0
 
 
 if __name__ == "__main__":
