@@ -158,3 +158,17 @@ def test_train_sb3_agents_through_the_command_line(tmp_path, agent):
     assert [r["timestep"] for r in read_metrics(tmp_path / "a")] == [0, 100, 200, 300]
     cfg = json.loads((tmp_path / "a" / "config.json").read_text())["config"]
     assert cfg["agent"] == agent
+
+
+def test_train_with_float16_contexts(tmp_path):
+    out = mapreplay("train", "--env", "InvertedPendulum-v5", "--memory", "gwr", "--context-dtype", "float16",
+                    "--seed", "0", "--runs-dir", str(tmp_path), *FLAGS)
+    assert out.returncode == 0, out.stderr
+    (run,) = tmp_path.iterdir()
+    assert json.loads((run / "config.json").read_text())["config"]["context_dtype"] == "float16"
+    from mapreplay import GWRReplay
+
+    mem = GWRReplay.load(run / "memory.npz")
+    assert mem.params["context_dtype"] == "float16" and mem._ctx.dtype.name == "float16"
+    bad = mapreplay("train", "--context-dtype", "float8", "--runs-dir", str(tmp_path), *FLAGS)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1

@@ -261,6 +261,12 @@ def test_bad_keywords(kwargs, match):
         GWRReplayBuffer(100, OBS2, ACT1, **kwargs)
 
 
+def test_context_dtype_reaches_the_map():
+    buf = GWRReplayBuffer(100, OBS2, ACT1, context_dtype="float16")
+    assert buf.memory.params["context_dtype"] == "float16"
+    assert GWRReplayBuffer(100, OBS2, ACT1).memory.params["context_dtype"] == "float32"
+
+
 def test_bad_rows():
     buf = exact_buffer(n_envs=2)
     with pytest.raises(ValueError, match=r"obs must have shape \(2, 2\)"):
