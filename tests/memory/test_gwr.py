@@ -25,8 +25,8 @@ F32 = np.float32
 def place(mem: GWRReplay, *positions: list[float]) -> None:
     """Put the two initial nodes where a test wants them (they start at random positions)."""
     for j, p in enumerate(positions):
-        mem._wT[:, j] = p
-    mem._refresh_rows(np.arange(len(positions)))
+        mem._w[j] = p
+    mem.cells.moved(np.arange(len(positions)), mem._nodes())  # the search cells cover them again
 
 
 def edges(mem: GWRReplay) -> dict[tuple[int, int], int]:
@@ -54,12 +54,10 @@ def stored(mem: GWRReplay) -> tuple[np.ndarray, np.ndarray]:
 def check_invariants(mem: GWRReplay) -> None:
     n = len(mem)
     T, nb = mem.temporal, mem.neighbours
-    assert n >= 2 and all(len(getattr(mem, k)) >= n for k in ("_ctx", "_h", "_src_list"))
-    assert mem._wT.shape[1] == len(mem._h)
-    w = mem.positions
-    np.testing.assert_allclose(mem._sqn[:n], np.einsum("md,md->m", w, w), rtol=1e-6)
-    c = mem._ctx[:n].astype(F32)
-    np.testing.assert_allclose(mem._cnorm[:n], np.sqrt(np.einsum("mkd,mkd->mk", c, c)), rtol=2**-10)
+    assert n >= 2 and all(len(getattr(mem, k)) >= n for k in ("_w", "_ctx", "_h", "_src_list"))
+    # the search cells: every node in exactly one cell, and each cell's radii bound its members
+    mem.cells.check(n)
+    assert mem.cells.covers(mem._nodes(), n)
     # temporal edges: live endpoints, counts add up to the linked transitions
     slots, _ = T.live_slots()
     src = T.sources()
@@ -415,11 +413,11 @@ def test_save_load_round_trip(tmp_path, sampling):
 def test_nbytes_counts_everything():
     mem = GWRReplay(17, 6, context_depth=4)
     _fill(mem)
-    arrays = [mem._wT, mem._ctx, mem._cnorm, mem._h, mem._done, mem._sqn, mem._src_list, mem._trans_src]
-    expected = sum(a.nbytes for a in arrays) + mem.temporal.nbytes + mem.neighbours.nbytes
+    arrays = [mem._w, mem._ctx, mem._h, mem._done, mem._src_list, mem._trans_src]
+    expected = sum(a.nbytes for a in arrays) + mem.temporal.nbytes + mem.neighbours.nbytes + mem.cells.nbytes
     expected += sum(c.context.nbytes + (0 if c.last is None else c.last.nbytes) for c in mem._chains.values())
     assert mem.nbytes == expected
-    assert mem._wT.nbytes == len(mem._h) * 17 * 4 and mem._ctx.nbytes == len(mem._h) * 4 * 17 * 4
+    assert mem._w.nbytes == len(mem._h) * 17 * 4 and mem._ctx.nbytes == len(mem._h) * 4 * 17 * 4
     assert sum(mem.memory_report().values()) == mem.nbytes
 
 
@@ -444,9 +442,12 @@ def test_memory_report_by_hand(context_dtype, ctx_bytes):
         "node scalars": 5 * 2 * 4,
         "temporal edges": 5 * 12 + 2 * slot,
         "neighbourhood edges": 5 * 4 + nb.count * 20,
-        "search and sampling indexes": 5 * (4 + 2) + 2 * 4,  # ||w||^2 (f32), ||c_1|| (f16); two sources
+        # search cells: cell and next member per node (int32), one cell of 2 blocks of d = 2
+        # (centres and radii float64, head, count, moves int32); two sources
+        "search and sampling indexes": 5 * 8 + (2 * 2 * 8 + 2 * 8 + 12) + 2 * 4,
         "chains": 1 * 2 * 4 + 2 * 4,  # the chain's context C_1 and its last next_state
-        "unused capacity": (64 - 5) * (2 * 4 + 2 * ctx_bytes + 2 * 4 + 4 + 2) + (64 - 2) * 4
+        "unused capacity": (64 - 5) * (2 * 4 + 2 * ctx_bytes + 2 * 4) + (64 - 2) * 4
+        + (64 - 5) * 8 + (4 - 1) * (2 * 2 * 8 + 2 * 8 + 12)
         + (64 - 5) * 12 + (len(mem.temporal.nbr) - 2) * slot + (64 - 5) * 4 + (len(nb.age) - nb.count) * 20,
     }
     assert sum(report.values()) == mem.nbytes
@@ -621,7 +622,7 @@ def test_float16_contexts_round_trip_and_halve_the_contexts(tmp_path):
     m16 = GWRReplay(4, 2, context_dtype="float16", seed=5)
     m32 = GWRReplay(4, 2, context_dtype="float32", seed=5)
     _fill(m16), _fill(m32)
-    assert m16._ctx.dtype == np.float16 and m16._wT.dtype == np.float32 and m16._h.dtype == np.float32
+    assert m16._ctx.dtype == np.float16 and m16._w.dtype == np.float32 and m16._h.dtype == np.float32
     r16, r32 = m16.memory_report(), m32.memory_report()
     assert r16["contexts"] * 2 == r32["contexts"] * len(m16) // len(m32)
     m16.save(tmp_path / "m.npz")

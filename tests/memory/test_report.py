@@ -12,8 +12,8 @@ from mapreplay.memory.report import describe, memory_file
 
 def _gwr() -> GWRReplay:
     mem = GWRReplay(2, 1, activation_threshold=0.5, habituation_threshold=1.0, context_depth=1)
-    mem._wT[:, :2] = np.array([[0, 0], [0, 1]], np.float32).T
-    mem._refresh_rows(np.arange(2))
+    mem._w[:2] = np.array([[0, 0], [0, 1]], np.float32)
+    mem.cells.moved(np.arange(2), mem._nodes())
     xs = np.array([[10, 0], [20, 0], [30, 0]], np.float32)
     mem.add(xs[0], [0.5], xs[1], 1.0, False)
     mem.add(xs[1], [0.5], xs[2], 1.0, False)

@@ -40,6 +40,7 @@ from mapreplay.memory.base import (
 )
 from mapreplay.memory.edges import SlabGraph
 from mapreplay.memory.neighbours import NeighbourEdges
+from mapreplay.memory.search import CellIndex, brute_force, distances
 
 Sampling = Literal["uniform-node", "edge-count"]
 SAMPLING_MODES = ("uniform-node", "edge-count")
@@ -50,11 +51,10 @@ FORMAT_VERSION = 2  # 1: positions and contexts in one float32 table, slab neigh
 # nodes, in [0, 1)), so inputs within this bound keep every context finite
 FLOAT16_STATE_LIMIT = 65000.0
 
-_U32 = 2.0**-24  # float32 unit roundoff, for the error margin of the position pre-filter
 _FIRST_CAPACITY = 64
-# every per-node array, one row per node (grown, copied and swap-removed together)
-# (positions are stored transposed, ``_wT`` (d, N): see ``_alloc_nodes``)
-_NODE_ARRAYS = ("_ctx", "_h", "_done", "_sqn", "_cnorm", "_src_list")
+# every per-node array, one row per node (grown, copied and swap-removed together; the search
+# cells keep two more, see mapreplay.memory.search)
+_NODE_ARRAYS = ("_w", "_ctx", "_h", "_done", "_src_list")
 
 
 @dataclass
@@ -75,7 +75,7 @@ class GWRReplay:
     """
 
     KIND = "mapreplay.GWRReplay"
-    _brute_below = 256  # maps this small are searched by brute force (faster there)
+    _brute_below = 0  # maps smaller than this are searched by brute force (tests set it)
 
     def __init__(
         self,
@@ -124,11 +124,12 @@ class GWRReplay:
         self.K: int = p["context_depth"]
         # Gamma-GWR context weights: alpha_k = e^{-k} / sum_{i=0..K} e^{-i}
         e = np.exp(-np.arange(self.K + 1, dtype=np.float64))
-        self.alpha = (e / e.sum()).astype(np.float32)
+        self.alpha = e / e.sum()  # float64: distances are computed in float64 (memory/search.py)
 
         self.rng = np.random.default_rng(seed)
         self.n = 0
         self._alloc_nodes(_FIRST_CAPACITY)
+        self.cells = CellIndex(self.K + 1, self.state_dim, _FIRST_CAPACITY)
         self.temporal = SlabGraph(
             {"count": (np.int32, ()), "action": (np.float32, (self.action_dim,)), "reward": (np.float32, ())},
             node_capacity=_FIRST_CAPACITY,
@@ -138,7 +139,7 @@ class GWRReplay:
         self._trans_src = np.zeros(_FIRST_CAPACITY if p["sampling"] == "edge-count" else 0, np.int32)
         self._n_trans = 0  # linked transitions (= sum of T^C)
         self._chains: dict[int, _Chain] = {}
-        self._max_sqn = 0.0
+        self._nearest = 0  # the search cell nearest the last input (where a new node goes)
         # Algorithm 2 line 1: start with two random nodes (uniform [0, 1)^d, as the authors' code)
         for _ in range(2):
             self._new_node(
@@ -215,9 +216,9 @@ class GWRReplay:
             slot = starts + (counts <= u[:, None]).sum(axis=1)
         dst = T.nbr[slot]
         return Batch(
-            self._pos(src),
+            self._w[src],
             T.data["action"][slot],
-            self._pos(dst),
+            self._w[dst],
             T.data["reward"][slot][:, None],
             self._done[dst][:, None],
         )
@@ -240,8 +241,8 @@ class GWRReplay:
         """Bytes held: node arrays, both edge structures, sampling indexes, chain states
         (allocated capacity included; :meth:`memory_report` splits them by part)."""
         return (
-            self._wT.nbytes
-            + sum(getattr(self, k).nbytes for k in _NODE_ARRAYS)
+            sum(getattr(self, k).nbytes for k in _NODE_ARRAYS)
+            + self.cells.nbytes
             + self.temporal.nbytes
             + self.neighbours.nbytes
             + self._trans_src.nbytes
@@ -260,17 +261,18 @@ class GWRReplay:
             "node scalars": n * 2 * f32,  # habituation h, done estimate d
             "temporal edges": self.temporal.used_nbytes(n),
             "neighbourhood edges": self.neighbours.used_nbytes(n),
-            # ||w||^2 and context norms (BMU search); the source list and, for edge-count
-            # sampling, one entry per linked transition
-            "search and sampling indexes": n * (f32 + 2 * K) + self._n_src * 4 + self._n_trans * 4
+            # the search cells (two int32 per node, centres and radii per cell); the source list
+            # and, for edge-count sampling, one entry per linked transition
+            "search and sampling indexes": self.cells.used_nbytes(n) + self._n_src * 4 + self._n_trans * 4
             * (self.params["sampling"] == "edge-count"),
             "chains": self._chain_nbytes(),
         }
         T, nb = self.temporal, self.neighbours
         cap = len(self._h)
-        per_node = d * f32 + K * d * ctx_item + 2 * f32 + f32 + 2 * K
+        per_node = d * f32 + K * d * ctx_item + 2 * f32
         report["unused capacity"] = (
             (cap - n) * per_node
+            + self.cells.nbytes - self.cells.used_nbytes(n)
             + (cap - self._n_src) * 4  # source list
             + (len(T.start) - n) * 12
             + (len(T.nbr) - T.live) * T.slot_nbytes  # slack in slabs, dead slots, the free tail
@@ -288,7 +290,7 @@ class GWRReplay:
     @property
     def positions(self) -> np.ndarray:
         """Read-only view of the node positions ``w`` (N, d)."""
-        v = self._wT[:, : self.n].T
+        v = self._w[: self.n]
         v.flags.writeable = False
         return v
 
@@ -305,7 +307,7 @@ class GWRReplay:
         done = link[2] if link is not None else 0.0
         insert = activation < self.a_T and habituated  # line 6
         if insert:
-            node = self._new_node(x, C, done)  # line 7: w_r = x (not halfway), d_r = d_t (Eq. 2)
+            node = self._new_node(x, C, done, self._nearest)  # line 7: w_r = x, d_r = d_t (Eq. 2)
             self.neighbours.connect(node, b)  # line 8
             self.neighbours.connect(node, s)
             self.neighbours.disconnect(b, s)
@@ -331,20 +333,19 @@ class GWRReplay:
         """Move the BMU and its neighbours toward the input, then habituate them."""
         p = self.params
         nbrs = self.neighbours.neighbours(b)
-        wT, ctx, h = self._wT, self._ctx, self._h
+        w, ctx, h = self._w, self._ctx, self._h
         x, C = target[0], target[1:]
         # w_b += eps_B * h_b * (x - w_b);  c_{b,k} += eps_B * h_b * (C_k - c_{b,k})
         # (float32 arithmetic; a float16 context is rounded once, when stored)
         step_b = np.float32(p["eps_b"]) * h[b]
-        wT[:, b] += step_b * (x - wT[:, b])
+        w[b] += step_b * (x - w[b])
         ctx[b] += step_b * (C - ctx[b])
         # every neighbour n: w_n += eps_N * h_n * (x - w_n), same for its contexts
         if len(nbrs):
             step_n = np.float32(p["eps_n"]) * h[nbrs]
-            wT[:, nbrs] += step_n * (x[:, None] - wT[:, nbrs])
+            w[nbrs] += step_n[:, None] * (x - w[nbrs])
             ctx[nbrs] += step_n[:, None, None] * (C - ctx[nbrs])
-        moved = np.append(nbrs, b)
-        self._refresh_rows(moved)
+        self.cells.moved(np.append(nbrs, b), self._nodes())  # the search's bounds cover them again
         # habituation: h <- h + tau * kappa * (1 - h) - tau  (tau_B for b, tau_N for neighbours)
         tb, tn, kappa = p["tau_b"], p["tau_n"], p["kappa"]
         h[b] += np.float32(tb * kappa) * (1 - h[b]) - np.float32(tb)
@@ -379,72 +380,32 @@ class GWRReplay:
         if self.K == 0:
             return
         beta = np.float32(self.params["beta"])
-        pb = np.concatenate([self._wT[:, b][None], self._ctx[b]], dtype=np.float32)  # w_b, c_{b,1..K}
+        pb = np.concatenate([self._w[b][None], self._ctx[b]], dtype=np.float32)  # w_b, c_{b,1..K}
         ch.context = beta * pb[1:] + (1 - beta) * pb[:-1]
 
     # =========================================================================================
     # best-matching units
 
+    def _nodes(self) -> tuple:
+        """The node tables as the search kernels take them."""
+        return self.cells.arrays(self._w, self._ctx)
+
     def _dist(self, target: np.ndarray, rows: np.ndarray | slice) -> np.ndarray:
-        """Gamma-GWR distance of the nodes ``rows``:
+        """Gamma-GWR distance of the nodes ``rows``, in float64:
         ``alpha_0 ||x - w_j|| + sum_k alpha_k ||C_k - c_{j,k}||`` (Euclidean, not squared)."""
-        w = self._wT[:, rows].T
-        diff = np.empty((len(w), self.K + 1, self.state_dim), np.float32)
-        np.subtract(w, target[0], out=diff[:, 0])  # target: (K+1, d) = x, C_1..C_K
-        np.subtract(self._ctx[rows], target[1:], out=diff[:, 1:])  # float16 contexts: exact in float32
-        norms = np.sqrt(np.einsum("mkd,mkd->mk", diff, diff))  # ||x - w_j||, ||C_k - c_{j,k}||
-        # a row sum of non-negative terms: never below its position term (the pre-filter's bound)
-        return (norms * self.alpha).sum(axis=1)
+        idx = np.arange(self.n)[rows] if isinstance(rows, slice) else np.asarray(rows, np.int64)
+        return distances(target.astype(np.float64), *self._nodes(), self.alpha, idx)
 
     def _bmus(self, target: np.ndarray) -> tuple[int, int, float]:
-        """Exact BMU and second BMU (ties to the lower index), and the BMU's distance.
-
-        The position term alone is a lower bound of the distance. One matrix-vector product
-        gives ``||x - w_j||^2 - ||x||^2`` for every node; the two best by position give an
-        upper bound ``U`` on the second-best distance; only nodes whose position term can be
-        below ``U`` (with a float32 error margin) remain. Where that leaves many (dense maps,
-        where the context terms dominate), a second bound adds the context terms' reverse
-        triangle inequality ``||C_k - c_{j,k}|| >= | ||C_k|| - ||c_{j,k}|| |`` from stored norms,
-        (tightening ``U`` on the few best by that bound if many remain); only the survivors are
-        measured.
-        """
-        n = self.n
-        if n < self._brute_below:
-            return _top2(self._dist(target, slice(0, n)), None)
-        x, C = target[0], target[1:]
-        q = (np.float32(-2.0) * x) @ self._wT[:, :n]  # -2 x.w_j: d passes over contiguous rows
-        q += self._sqn[:n]
-        j0 = int(q.argmin())
-        q0 = q[j0]
-        q[j0] = np.inf
-        j1 = int(q.argmin())
-        q[j0] = q0
-        pair = np.array(sorted((j0, j1)))
-        upper = float(self._dist(target, pair).max())
-        xx = float(np.dot(x.astype(np.float64), x))
-        radius = upper / float(self.alpha[0])
-        margin = 16 * (self.state_dim + 4) * _U32 * (self._max_sqn + xx) + 1e-30
-        bound = radius * radius * (1 + 1e-5) + margin - xx
-        cand = np.flatnonzero(q <= bound)
-        if q[j0] > bound or q[j1] > bound:  # cannot happen with the margin above; stay exact anyway
-            cand = np.union1d(cand, pair)
-        if self.K and len(cand) > 32:
-            # lb_j = alpha_0 ||x - w_j|| + sum_k alpha_k | ||C_k|| - ||c_{j,k}|| |, shrunk by a
-            # float32 margin so it never exceeds the computed distance
-            pos = np.sqrt(np.maximum(q[cand] + (xx - margin), 0.0))
-            cn = self._cnorm[cand].astype(np.float32)  # (m, K)
-            Cn = np.sqrt(np.einsum("kd,kd->k", C, C))
-            # float16 rounding is within 2**-11 of the norm, float32's within 1e-5: 1e-3 covers both
-            gap = np.maximum(np.abs(cn - Cn) - np.float32(1e-3) * (cn + Cn), 0.0)
-            gap[~np.isfinite(gap)] = 0.0  # inf: a norm float16 cannot hold bounds nothing
-            lb = (self.alpha[0] * pos + gap @ self.alpha[1:]) * (1 - 1e-4)
-            keep = lb <= upper
-            if keep.sum() > 64:  # still many: tighten U on the most promising few, then filter
-                probe = cand[np.sort(np.argpartition(lb, 8)[:8])]
-                upper = min(upper, float(np.partition(self._dist(target, probe), 1)[1]))
-                keep = lb <= upper
-            cand = cand[keep]
-        return _top2(self._dist(target, cand), cand)
+        """Exact BMU and second BMU (ties to the lower index), and the BMU's distance; also
+        notes the search cell nearest the input, where a node inserted for it goes
+        (:mod:`mapreplay.memory.search` says how, and why it is exact)."""
+        T = target.astype(np.float64)
+        if self.n < self._brute_below:
+            self._nearest = int(self.cells.search(T, self._nodes(), self.alpha)[3])
+            return brute_force(T, *self._nodes(), self.alpha, self.n)
+        b, s, dist, self._nearest = self.cells.search(T, self._nodes(), self.alpha)
+        return b, s, dist
 
     # =========================================================================================
     # node storage
@@ -452,55 +413,41 @@ class GWRReplay:
     def _alloc_nodes(self, cap: int) -> None:
         """Fresh node arrays of ``cap`` rows (see :data:`_NODE_ARRAYS`)."""
         d, K = self.state_dim, self.K
-        # positions w_j, transposed: the pre-filter's product x @ w^T then runs over d long
-        # contiguous rows, several times faster than over N rows of d (measured: 4x at d=17,
-        # 7x at d=4); rows are gathered by _pos
-        self._wT = np.zeros((d, cap), np.float32)
+        self._w = np.zeros((cap, d), np.float32)  # positions w_j
         self._ctx = np.zeros((cap, K, d), self._ctx_dtype)  # contexts c_{j,1..K}
         self._h = np.ones(cap, np.float32)  # habituation
         self._done = np.zeros(cap, np.float32)  # done estimates d_j (Eqs. 1-2)
-        self._sqn = np.zeros(cap, np.float32)  # ||w_j||^2, for the BMU pre-filter
-        # ||c_{j,k}||, for the search's second bound: float16 is enough for a bound (it is
-        # widened by float16's rounding; one too large for float16 is inf and bounds nothing)
-        self._cnorm = np.zeros((cap, K), np.float16)
         self._src_list = np.zeros(cap, np.int32)  # nodes with an outgoing temporal edge
 
     def _grow_nodes(self, need: int) -> None:
         old, new = len(self._h), grown(len(self._h), need)
         keep = {k: getattr(self, k) for k in _NODE_ARRAYS}
-        wT = self._wT
         self._alloc_nodes(new)
         for k, arr in keep.items():
             getattr(self, k)[:old] = arr
-        self._wT[:, :old] = wT
+        self.cells.grow_nodes(new)
         self.temporal.grow_nodes(new)
         self.neighbours.grow_nodes(new)
 
-    def _new_node(self, x: np.ndarray, C: np.ndarray, done: float) -> int:
+    def _new_node(self, x: np.ndarray, C: np.ndarray, done: float, cell: int = 0) -> int:
         if self.n == len(self._h):
             self._grow_nodes(self.n + 1)
         r = self.n
-        self._wT[:, r] = x
+        self._w[r] = x
         self._ctx[r] = C  # c_{r,k} = C_k
         self._h[r] = 1.0
         self._done[r] = done  # Eq. 2
         self.n += 1
-        self._refresh_rows(np.array([r]))
+        self.cells.insert(r, cell, self._nodes(), self.alpha, self.n)
         return r
 
-    def _refresh_rows(self, rows: np.ndarray) -> None:
-        """Rows ``rows`` moved: update ``||w||^2`` and the context norms (of the stored values)."""
-        w = self._wT[:, rows].T
-        sq = np.einsum("md,md->m", w, w)
-        self._sqn[rows] = sq
-        if self.K:
-            c = self._ctx[rows].astype(np.float32)
-            self._cnorm[rows] = np.sqrt(np.einsum("mkd,mkd->mk", c, c))
-        self._max_sqn = max(self._max_sqn, float(sq.max()))
-
-    def _pos(self, rows: np.ndarray) -> np.ndarray:
-        """Positions of ``rows`` as an (m, d) C-ordered array."""
-        return np.ascontiguousarray(self._wT[:, rows].T)
+    def _build_cells(self, n: int) -> None:
+        """Put nodes 0..n-1 into search cells as if they had been inserted in that order."""
+        nodes = self._nodes()
+        for j in range(n):
+            T = np.concatenate([self._w[j][None], self._ctx[j].astype(np.float32)]).astype(np.float64)
+            cell = int(self.cells.search(T, nodes, self.alpha)[3]) if j else 0
+            self.cells.insert(j, cell, nodes, self.alpha, j + 1)
 
     def _out_count(self, j: int) -> int:
         """sum_i T^C[j, i]: the transitions linked out of ``j``."""
@@ -556,12 +503,12 @@ class GWRReplay:
             if ch.prev == r:
                 ch.prev = -1  # the chain's next input cannot link to a node that is gone
         last = self.n - 1
+        self.cells.remove(r, last)
         if r != last:  # swap-remove: move the last node into the hole
             for k in _NODE_ARRAYS:
                 if k != "_src_list":
                     arr = getattr(self, k)
                     arr[r] = arr[last]
-            self._wT[:, r] = self._wT[:, last]
             if T.deg[last] > 0:
                 self._src_list[self._source_pos(last)] = r
             T.move_node(last, r)
@@ -611,6 +558,7 @@ class GWRReplay:
         }
         arrays.update(self.temporal.state("t_", n))
         arrays.update(self.neighbours.state(n))
+        arrays.update(self.cells.state(n))
         meta = {
             "kind": self.KIND,
             "version": FORMAT_VERSION,
@@ -619,7 +567,6 @@ class GWRReplay:
             "params": self.params,
             "n": n,
             "n_transitions": self._n_trans,
-            "max_sqn": self._max_sqn,
             # capacities, so that a loaded memory grows (and reports nbytes) as this one would
             "node_capacity": len(self._h),
             "trans_capacity": len(self._trans_src),
@@ -638,7 +585,6 @@ class GWRReplay:
             mem = cls(meta["state_dim"], meta["action_dim"], **meta["params"])
             n, n_trans = int(meta["n"]), int(meta["n_transitions"])
             rng = rng_from_json(meta["rng"])
-            max_sqn = float(meta["max_sqn"])
             node_cap, trans_cap = int(meta["node_capacity"]), int(meta["trans_capacity"])
         except (KeyError, TypeError, ValueError) as exc:
             raise MemoryFileError(f"{str(path)!r} has an invalid GWRReplay header ({exc})") from exc
@@ -671,6 +617,9 @@ class GWRReplay:
         else:
             shapes.update({"nb_head": (n,), "nb_ends": (None, 2), "nb_next": (None, 2), "nb_age": (None,)})
             shapes["nb_meta"] = (3,)
+            shapes.update({"cell_of": (n,), "cell_next": (n,), "cell_head": (None,), "cell_capacity": ()})
+            shapes.update({"cell_centres": (None, K + 1, d), "cell_radii": (None, K + 1)})
+            shapes.update({"cell_count": (None,), "cell_moves": (None,)})
         require_arrays(path, arrays, shapes)
         try:
             if n < 2:
@@ -682,7 +631,7 @@ class GWRReplay:
                 raise ValueError("capacities smaller than the contents")
             mem._alloc_nodes(node_cap)
             mem.n = n
-            mem._wT[:, :n], mem._ctx[:n] = arrays["w"].T, arrays["ctx"]
+            mem._w[:n], mem._ctx[:n] = arrays["w"], arrays["ctx"]
             mem._h[:n], mem._done[:n] = arrays["h"], arrays["done"]
             mem.temporal.restore("t_", arrays, n, node_cap)
             if version == 1:
@@ -711,8 +660,11 @@ class GWRReplay:
                 mem._trans_src = np.zeros(trans_cap, np.int32)
                 mem._trans_src[: len(ts)] = ts
             mem._n_trans = n_trans
-            mem._refresh_rows(np.arange(n))
-            mem._max_sqn = max(max_sqn, mem._max_sqn)
+            mem.cells = CellIndex(K + 1, d, node_cap)
+            if version == 1:  # format 1 had no search cells: build them, node by node
+                mem._build_cells(n)
+            else:
+                mem.cells.restore(arrays, n, node_cap)
             mem._chains = {}
             for i, cid in enumerate(arrays["chain_id"].tolist()):
                 prev = int(arrays["chain_prev"][i])

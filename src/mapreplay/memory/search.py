@@ -1,0 +1,423 @@
+"""The exact best-matching-unit search of the map: cells with stored radii, compiled with numba.
+
+The Gamma-GWR distance of node ``j`` to an input ``T = (x, C_1..C_K)`` is a weighted sum of the
+distances of its K+1 blocks, ``dist_j = sum_k alpha_k ||T_k - v_{j,k}||`` with ``v_{j,0} = w_j``
+and ``v_{j,k} = c_{j,k}``. The nodes are partitioned into cells; a cell stores, per block, a
+centre ``m_{c,k}`` and a radius ``r_{c,k}`` with ``||v_{j,k} - m_{c,k}|| <= r_{c,k}`` for every
+member ``j``. By the triangle inequality, per block,
+
+    dist_j >= lb_c = sum_k alpha_k max(0, ||T_k - m_{c,k}|| - r_{c,k})   for every j in c,
+
+so the search measures the cell nearest by centre first, then every cell whose bound does not
+exceed the current second-best distance, and skips the others whole: a skipped node's distance
+is strictly larger than the second best, so it is neither of the two best, ties included (ties go
+to the lower index, as brute force's). Inside a cell a node's distance is summed block by block
+and abandoned once the partial sum exceeds the second best (each block adds a non-negative term,
+so a partial sum never exceeds the whole). Distances are computed in float64 from the stored
+float32 (or float16) values; bounds are widened by a relative 1e-9, far above float64's error.
+
+Why it stays exact while nodes move: every node that moves (the BMU and its neighbours, each
+update) has its block distances to its cell's centre measured again and the cell's radii raised
+to cover them; radii never shrink except when a cell is re-measured from its members. A cell
+whose members have moved as many times as it has members is re-measured (centres = means, radii
+exact), so bounds stay tight at O(1) amortised cost per move; a cell that outgrows
+``2 sqrt(N)`` members (at least 64) is split in two around its two farthest members.
+
+Cost: one pass over the cells' centres (about sqrt(N) of them, K+1 blocks of d each) and the
+members of the few cells the bound cannot rule out, instead of a pass over all N positions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from mapreplay.memory.base import grown
+
+_WIDEN = 1e-9  # relative widening of radii and narrowing of bounds (float64 error is ~1e-16)
+MIN_SPLIT = 64
+
+
+@numba.njit(cache=True, inline="always")
+def _half(h: np.uint16) -> float:
+    """An IEEE float16, given by its bits, as a float64 (numba has no float16 arrays)."""
+    bits = np.int64(h)
+    sign = -1.0 if bits & 0x8000 else 1.0
+    e = (bits >> 10) & 0x1F
+    m = bits & 0x3FF
+    if e == 0:
+        return sign * m * 2.0**-24  # subnormal
+    if e == 31:
+        return sign * math.inf if m == 0 else math.nan
+    return sign * (1.0 + m / 1024.0) * 2.0 ** (e - 15)
+
+
+@numba.njit(cache=True, inline="always")
+def _block(w, ctx32, ctx16, half, j, k, i):
+    """Component i of block k of node j (k = 0: the position)."""
+    if k == 0:
+        return np.float64(w[j, i])
+    if half:
+        return _half(ctx16[j, k - 1, i])
+    return np.float64(ctx32[j, k - 1, i])
+
+
+@numba.njit(cache=True)
+def node_dist(T, w, ctx32, ctx16, half, alpha, j, limit):
+    """dist_j, or a partial sum above ``limit`` once it is certain to exceed it."""
+    K1, d = T.shape
+    total = 0.0
+    for k in range(K1):
+        s = 0.0
+        for i in range(d):
+            diff = T[k, i] - _block(w, ctx32, ctx16, half, j, k, i)
+            s += diff * diff
+        total += alpha[k] * math.sqrt(s)
+        if total > limit:
+            return total
+    return total
+
+
+@numba.njit(cache=True)
+def brute_force(T, w, ctx32, ctx16, half, alpha, n):
+    """The two best nodes of all ``n`` by (distance, index), and the best's distance."""
+    b1, b2, d1, d2 = -1, -1, math.inf, math.inf
+    for j in range(n):
+        dist = node_dist(T, w, ctx32, ctx16, half, alpha, j, math.inf)
+        if dist < d1:
+            b2, d2, b1, d1 = b1, d1, j, dist
+        elif dist < d2:
+            b2, d2 = j, dist
+    return b1, b2, d1
+
+
+@numba.njit(cache=True)
+def _visit(c, T, w, ctx32, ctx16, half, alpha, head, nxt, best):
+    """Measure the members of cell c against the running top two ``best`` = [b1, b2, d1, d2]."""
+    j = head[c]
+    while j >= 0:
+        dist = node_dist(T, w, ctx32, ctx16, half, alpha, j, best[3])
+        b1, b2, d1, d2 = int(best[0]), int(best[1]), best[2], best[3]
+        if dist < d1 or (dist == d1 and j < b1):
+            best[0], best[1], best[2], best[3] = j, b1, dist, d1
+        elif dist < d2 or (dist == d2 and j < b2):
+            best[1], best[3] = j, dist
+        j = nxt[j]
+
+
+@numba.njit(cache=True)
+def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_cells):
+    """See the module docstring. Returns (b, s, dist_b, nearest cell)."""
+    K1, d = T.shape
+    lb = np.empty(n_cells)
+    nearest, nearest_d = 0, math.inf
+    for c in range(n_cells):
+        bound, cd = 0.0, 0.0
+        for k in range(K1):
+            s = 0.0
+            for i in range(d):
+                diff = T[k, i] - centres[c, k, i]
+                s += diff * diff
+            e = math.sqrt(s)
+            cd += alpha[k] * e
+            if e > radii[c, k]:
+                bound += alpha[k] * (e - radii[c, k])
+        lb[c] = bound * (1.0 - _WIDEN)
+        if cd < nearest_d:
+            nearest, nearest_d = c, cd
+    best = np.array([-1.0, -1.0, math.inf, math.inf])
+    _visit(nearest, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
+    for c in range(n_cells):  # the second best only falls, so a cell ruled out stays out
+        if c != nearest and lb[c] <= best[3]:
+            _visit(c, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
+    return int(best[0]), int(best[1]), best[2], nearest
+
+
+@numba.njit(cache=True)
+def cover(js, w, ctx32, ctx16, half, centres, radii, cell_of):
+    """Raise the radii of the cells of nodes ``js`` so that they cover the nodes as they are."""
+    K1, d = centres.shape[1], centres.shape[2]
+    for j in js:
+        c = cell_of[j]
+        for k in range(K1):
+            s = 0.0
+            for i in range(d):
+                diff = _block(w, ctx32, ctx16, half, j, k, i) - centres[c, k, i]
+                s += diff * diff
+            e = math.sqrt(s) * (1.0 + _WIDEN) + 1e-300
+            if e > radii[c, k]:
+                radii[c, k] = e
+
+
+@numba.njit(cache=True)
+def remeasure(c, w, ctx32, ctx16, half, centres, radii, head, nxt, count):
+    """Centres of cell c = its members' means, radii exact (then widened)."""
+    K1, d = centres.shape[1], centres.shape[2]
+    if count[c] == 0:
+        return
+    centres[c] = 0.0
+    j = head[c]
+    while j >= 0:
+        for k in range(K1):
+            for i in range(d):
+                centres[c, k, i] += _block(w, ctx32, ctx16, half, j, k, i)
+        j = nxt[j]
+    centres[c] /= count[c]
+    radii[c] = 0.0
+    j = head[c]
+    while j >= 0:
+        for k in range(K1):
+            s = 0.0
+            for i in range(d):
+                diff = _block(w, ctx32, ctx16, half, j, k, i) - centres[c, k, i]
+                s += diff * diff
+            e = math.sqrt(s) * (1.0 + _WIDEN) + 1e-300
+            if e > radii[c, k]:
+                radii[c, k] = e
+        j = nxt[j]
+
+
+@numba.njit(cache=True)
+def _pair_dist(w, ctx32, ctx16, half, alpha, a, b):
+    K1, d = alpha.shape[0], w.shape[1]
+    total = 0.0
+    for k in range(K1):
+        s = 0.0
+        for i in range(d):
+            diff = _block(w, ctx32, ctx16, half, a, k, i) - _block(w, ctx32, ctx16, half, b, k, i)
+            s += diff * diff
+        total += alpha[k] * math.sqrt(s)
+    return total
+
+
+@numba.njit(cache=True)
+def split(c, new, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, count, cell_of):
+    """Split cell c in two around two far-apart members (``a``, the member farthest from the
+    centre, and ``b``, the member farthest from ``a``): the members nearer ``b`` go to the empty
+    cell ``new``. Both cells are then re-measured."""
+    members = np.empty(count[c], np.int64)
+    j, m = head[c], 0
+    while j >= 0:
+        members[m] = j
+        m += 1
+        j = nxt[j]
+    K1, d = centres.shape[1], centres.shape[2]
+    # seed a: the member farthest from the centre; seed b: the member farthest from a
+    a, far = members[0], -1.0
+    for j in members:
+        s = 0.0
+        for k in range(K1):
+            e = 0.0
+            for i in range(d):
+                diff = _block(w, ctx32, ctx16, half, j, k, i) - centres[c, k, i]
+                e += diff * diff
+            s += alpha[k] * math.sqrt(e)
+        if s > far:
+            a, far = j, s
+    b, far = a, -1.0
+    for j in members:
+        s = _pair_dist(w, ctx32, ctx16, half, alpha, j, a)
+        if s > far:
+            b, far = j, s
+    head[c], head[new], count[c], count[new] = -1, -1, 0, 0
+    for j in members[::-1]:  # lists keep ascending index order
+        to = new if _pair_dist(w, ctx32, ctx16, half, alpha, j, b) < _pair_dist(
+            w, ctx32, ctx16, half, alpha, j, a
+        ) else c
+        nxt[j] = head[to]
+        head[to] = j
+        count[to] += 1
+        cell_of[j] = to
+    remeasure(c, w, ctx32, ctx16, half, centres, radii, head, nxt, count)
+    remeasure(new, w, ctx32, ctx16, half, centres, radii, head, nxt, count)
+
+
+class CellIndex:
+    """The cells of one map, and the per-node links that list each cell's members.
+
+    Per node: ``cell_of`` and ``nxt`` (the next member of its cell, -1 at the end), int32.
+    Per cell: centres and radii of the K+1 blocks (float64), the first member, the member count
+    and the moves since it was last measured.
+    """
+
+    def __init__(self, blocks: int, dim: int, node_capacity: int, cell_capacity: int = 4):
+        self.blocks, self.dim = blocks, dim
+        self.cell_of = np.zeros(node_capacity, np.int32)
+        self.nxt = np.full(node_capacity, -1, np.int32)
+        self.n_cells = 1
+        self._alloc_cells(cell_capacity)
+
+    def _alloc_cells(self, cap: int) -> None:
+        old = getattr(self, "centres", None)
+        fields = {
+            "centres": np.zeros((cap, self.blocks, self.dim), np.float64),
+            "radii": np.zeros((cap, self.blocks), np.float64),
+            "head": np.full(cap, -1, np.int32),
+            "count": np.zeros(cap, np.int32),
+            "moves": np.zeros(cap, np.int32),
+        }
+        for name, arr in fields.items():
+            if old is not None:
+                arr[: self.n_cells] = getattr(self, name)[: self.n_cells]
+            setattr(self, name, arr)
+
+    @property
+    def nbytes(self) -> int:
+        arrays = (self.cell_of, self.nxt, self.centres, self.radii, self.head, self.count, self.moves)
+        return sum(a.nbytes for a in arrays)
+
+    def used_nbytes(self, n: int) -> int:
+        per_cell = self.centres[0].nbytes + self.radii[0].nbytes + 12
+        return n * 8 + self.n_cells * per_cell
+
+    def grow_nodes(self, capacity: int) -> None:
+        for name, fill in (("cell_of", 0), ("nxt", -1)):
+            old = getattr(self, name)
+            new = np.full(capacity, fill, np.int32)
+            new[: len(old)] = old
+            setattr(self, name, new)
+
+    def _reserve_cell(self) -> int:
+        if self.n_cells == len(self.head):
+            self._alloc_cells(grown(len(self.head), self.n_cells + 1))
+        self.n_cells += 1
+        return self.n_cells - 1
+
+    def arrays(self, w: np.ndarray, ctx: np.ndarray) -> tuple:
+        """The node tables as the kernels take them: (w, ctx32, ctx16, half)."""
+        if ctx.dtype == np.float16:
+            return w, _NO_F32, ctx.view(np.uint16), True
+        return w, ctx, _NO_F16, False
+
+    def insert(self, j: int, c: int, nodes: tuple, alpha: np.ndarray, n: int) -> None:
+        """Node j (already stored) joins cell c; a cell grown past its limit is split."""
+        w, ctx32, ctx16, half = nodes
+        if self.count[c] == 0:  # an empty cell is centred on its first member
+            self.centres[c, 0] = w[j]
+            if self.blocks > 1:
+                self.centres[c, 1:] = (ctx16[j].view(np.float16) if half else ctx32[j])
+            self.radii[c] = 0.0
+        self.nxt[j] = self.head[c]
+        self.head[c] = j
+        self.count[c] += 1
+        self.cell_of[j] = c
+        cover(np.array([j]), w, ctx32, ctx16, half, self.centres, self.radii, self.cell_of)
+        if self.count[c] > max(MIN_SPLIT, 2 * math.isqrt(n)):
+            new = self._reserve_cell()
+            split(c, new, w, ctx32, ctx16, half, alpha, self.centres, self.radii, self.head, self.nxt,
+                  self.count, self.cell_of)  # fmt: skip
+            self.moves[c] = self.moves[new] = 0
+
+    def moved(self, js: np.ndarray, nodes: tuple) -> None:
+        """Nodes ``js`` moved: their cells' radii cover them again; a cell whose members have
+        moved as often as it has members is re-measured."""
+        w, ctx32, ctx16, half = nodes
+        cover(js, w, ctx32, ctx16, half, self.centres, self.radii, self.cell_of)
+        for j in js.tolist():
+            c = int(self.cell_of[j])
+            self.moves[c] += 1
+            if self.moves[c] >= max(self.count[c], 8):
+                remeasure(c, w, ctx32, ctx16, half, self.centres, self.radii, self.head, self.nxt, self.count)
+                self.moves[c] = 0
+
+    def _unlink(self, j: int) -> None:
+        c = int(self.cell_of[j])
+        prev, cur = -1, int(self.head[c])
+        while cur != j:
+            prev, cur = cur, int(self.nxt[cur])
+        if prev < 0:
+            self.head[c] = self.nxt[j]
+        else:
+            self.nxt[prev] = self.nxt[j]
+        self.count[c] -= 1
+
+    def remove(self, r: int, last: int) -> None:
+        """Node r leaves its cell; the last node ``last`` then takes index r (swap-remove)."""
+        self._unlink(r)
+        if r == last:
+            return
+        c = int(self.cell_of[last])
+        prev, cur = -1, int(self.head[c])
+        while cur != last:
+            prev, cur = cur, int(self.nxt[cur])
+        if prev < 0:
+            self.head[c] = r
+        else:
+            self.nxt[prev] = r
+        self.nxt[r], self.cell_of[r] = self.nxt[last], c
+
+    def search(self, T: np.ndarray, nodes: tuple, alpha: np.ndarray) -> tuple[int, int, float, int]:
+        w, ctx32, ctx16, half = nodes
+        return search_cells(T, w, ctx32, ctx16, half, alpha, self.centres, self.radii, self.head, self.nxt,
+                            self.n_cells)  # fmt: skip
+
+    # -- persistence -------------------------------------------------------------------------
+    def state(self, n: int) -> dict[str, np.ndarray]:
+        k = self.n_cells
+        return {
+            "cell_of": self.cell_of[:n].copy(),
+            "cell_next": self.nxt[:n].copy(),
+            "cell_centres": self.centres[:k].copy(),
+            "cell_radii": self.radii[:k].copy(),
+            "cell_head": self.head[:k].copy(),
+            "cell_count": self.count[:k].copy(),
+            "cell_moves": self.moves[:k].copy(),
+            "cell_capacity": np.array(len(self.head), np.int64),
+        }
+
+    def restore(self, arrays: dict[str, np.ndarray], n: int, node_capacity: int) -> None:
+        """Inverse of :meth:`state`; ``ValueError`` unless the cells hold every node exactly once
+        and their radii cover their members."""
+        k = len(arrays["cell_head"])
+        cap = int(arrays["cell_capacity"])
+        if not 1 <= k <= cap < 2**31:
+            raise ValueError("the search cells' capacity does not fit their number")
+        self.cell_of = np.zeros(node_capacity, np.int32)
+        self.nxt = np.full(node_capacity, -1, np.int32)
+        self.cell_of[:n], self.nxt[:n] = arrays["cell_of"], arrays["cell_next"]
+        self.n_cells = 0
+        self._alloc_cells(cap)
+        self.n_cells = k
+        for name, key in (("centres", "cell_centres"), ("radii", "cell_radii"), ("head", "cell_head"),
+                          ("count", "cell_count"), ("moves", "cell_moves")):  # fmt: skip
+            getattr(self, name)[:k] = arrays[key]
+        self.check(n)
+
+    def check(self, n: int) -> None:
+        seen = np.zeros(n, np.int64)
+        for c in range(self.n_cells):
+            j, m = int(self.head[c]), 0
+            while j >= 0:
+                if j >= n or seen[j] or self.cell_of[j] != c:
+                    raise ValueError(f"search cell {c} lists node {j} wrongly")
+                seen[j] = 1
+                m += 1
+                j = int(self.nxt[j])
+            if m != self.count[c]:
+                raise ValueError(f"search cell {c} counts {self.count[c]} members, lists {m}")
+        if not seen.all():
+            raise ValueError("some nodes are in no search cell")
+        if not (np.isfinite(self.centres[: self.n_cells]).all() and (self.radii[: self.n_cells] >= 0).all()):
+            raise ValueError("search cells with non-finite centres or negative radii")
+
+    def covers(self, nodes: tuple, n: int) -> bool:
+        """Every node lies within its cell's radii (the invariant that keeps the search exact)."""
+        w, ctx32, ctx16, half = nodes
+        radii = self.radii.copy()
+        cover(np.arange(n), w, ctx32, ctx16, half, self.centres, radii, self.cell_of)
+        return bool(np.array_equal(radii, self.radii))
+
+
+_NO_F32 = np.zeros((1, 1, 1), np.float32)
+_NO_F16 = np.zeros((1, 1, 1), np.uint16)
+
+
+@numba.njit(cache=True)
+def distances(T, w, ctx32, ctx16, half, alpha, rows):
+    """dist_j for every j in ``rows`` (brute force, for tests and small maps)."""
+    out = np.empty(len(rows))
+    for m in range(len(rows)):
+        out[m] = node_dist(T, w, ctx32, ctx16, half, alpha, rows[m], math.inf)
+    return out
