@@ -242,3 +242,34 @@ def test_training_interrupted_survives_pickling(tmp_path):
     exc = pickle.loads(pickle.dumps(TrainingInterrupted(tmp_path, 1200)))
     assert (type(exc), exc.run_dir, exc.timestep) == (TrainingInterrupted, tmp_path, 1200)
     assert str(exc) == f"interrupted at step 1200; checkpoint saved in {tmp_path}"
+
+
+def test_run_files_get_the_mode_the_umask_gives(tmp_path):
+    """Item 12: mkstemp makes its files 0600; config.json, state.json, summary.json and
+    memory.npz were renamed into place from one."""
+    old = os.umask(0o027)
+    try:
+        run = train(small(tmp_path, "fifo", max_timesteps=160, start_timesteps=160), tmp_path / "r")
+    finally:
+        os.umask(old)
+    modes = {p.name: p.stat().st_mode & 0o777 for p in run.iterdir() if p.is_file()}
+    assert modes == {name: 0o640 for name in (
+        "config.json", "metrics.csv", "state.json", "summary.json", "agent.pt", "memory.npz")} | {
+        ".lock": 0o640}  # os.open(..., 0o644) less the umask
+
+
+def test_a_write_error_names_the_file_not_its_temporary(tmp_path, monkeypatch):
+    """Item 12: the error of a failed atomic write names the file asked for."""
+    import tempfile
+
+    from mapreplay.train import _write_json
+
+    def denied(prefix="", suffix="", dir=None):
+        raise PermissionError(13, "Permission denied", os.path.join(dir, f"{prefix}abc123{suffix}"))
+
+    monkeypatch.setattr(tempfile, "mkstemp", denied)
+    with pytest.raises(PermissionError) as exc:
+        _write_json(tmp_path / "state.json", {})
+    assert exc.value.filename == str(tmp_path / "state.json")
+    assert str(exc.value) == f"[Errno 13] Permission denied: '{tmp_path / 'state.json'}'"
+    assert list(tmp_path.iterdir()) == []

@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from mapreplay._files import naming_target, new_file_mode
 from mapreplay.config import NON_RESULT_KEYS, TrainConfig, check_spaces, make_memory
 from mapreplay.runlock import LOCK_FILE, RunLockedError, run_lock
 from mapreplay.threads import limit_threads
@@ -193,18 +194,25 @@ def _versions() -> dict[str, str]:
 
 
 def _write_json(path: Path, data: Any) -> None:
-    """Atomically: a temporary file in the same folder, then a rename."""
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    """Atomically: a temporary file in the same folder, then a rename. The file gets the mode
+    the umask gives any new file; an ``OSError`` names ``path``, not the temporary file."""
+    tmp = None
     try:
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "w") as fh:
+            if hasattr(os, "fchmod"):  # mkstemp's 0o600 otherwise
+                os.fchmod(fh.fileno(), new_file_mode())
             json.dump(data, fh, indent=2)
             fh.write("\n")
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+    except BaseException as exc:
+        if tmp is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+        if isinstance(exc, OSError) and naming_target(exc, path) is not exc:
+            raise naming_target(exc, path) from exc
         raise
 
 

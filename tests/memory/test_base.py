@@ -197,6 +197,57 @@ def test_save_needs_npz_suffix(tmp_path):
         filled(FIFOReplay).save(tmp_path / "mem.bin")
 
 
+@pytest.mark.parametrize("cls", MEMORIES)
+@pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_saved_files_get_the_mode_the_umask_gives(cls, tmp_path, umask, mode):
+    """mkstemp makes its files 0600, and the rename kept that whatever the umask."""
+    import os
+
+    old = os.umask(umask)
+    try:
+        filled(cls).save(tmp_path / "mem.npz")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "mem.npz").stat().st_mode & 0o777 == mode
+
+
+def test_save_expands_the_home_folder(tmp_path, monkeypatch):
+    """``save("~/m.npz")`` made a folder named ``~`` in the working directory."""
+    home, cwd = tmp_path / "home", tmp_path / "cwd"
+    home.mkdir()
+    cwd.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.chdir(cwd)
+    mem = filled(FIFOReplay)
+    mem.save("~/m.npz")
+    assert [p.name for p in home.iterdir()] == ["m.npz"] and list(cwd.iterdir()) == []
+    assert len(FIFOReplay.load(home / "m.npz")) == len(mem) == 30
+
+
+def test_a_write_error_names_the_file_not_its_temporary(tmp_path, monkeypatch):
+    """As a read-only folder does (the tests may run as root, where chmod would not stop them)."""
+    import os
+    import tempfile
+
+    def denied(prefix="", suffix="", dir=None):
+        raise PermissionError(13, "Permission denied", os.path.join(dir, f"{prefix}k2j4x{suffix}"))
+
+    monkeypatch.setattr(tempfile, "mkstemp", denied)
+    target = tmp_path / "mem.npz"
+    with pytest.raises(PermissionError) as exc:
+        filled(GWRReplay).save(target)
+    assert exc.value.filename == str(target)
+    assert str(exc.value) == f"[Errno 13] Permission denied: '{target}'"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_error_about_the_folder_still_names_the_folder(tmp_path):
+    (tmp_path / "file").write_text("")
+    with pytest.raises(FileExistsError) as exc:  # the "folder" is a file: mkdir fails
+        filled(FIFOReplay).save(tmp_path / "file" / "mem.npz")
+    assert exc.value.filename == str(tmp_path / "file")
+
+
 def test_zip_without_header_entries(tmp_path):
     p = tmp_path / "empty.npz"
     with zipfile.ZipFile(p, "w"):

@@ -158,23 +158,31 @@ def save_npz_atomic(
     path: str | os.PathLike[str], meta: dict[str, Any], arrays: dict[str, np.ndarray]
 ) -> None:
     """Write ``arrays`` and ``meta`` to ``path`` via a temporary file and a rename, so a crash
-    mid-save never leaves a broken file where a good one was."""
-    path = Path(path)
+    mid-save never leaves a broken file where a good one was. ``~`` is the home folder; the
+    file gets the mode the umask gives any new file; an ``OSError`` names ``path``."""
+    from mapreplay._files import naming_target, new_file_mode
+
+    path = Path(path).expanduser()
     if path.suffix != ".npz":  # np.savez would append .npz and the rename would miss it
         raise ValueError(f"memory files must end in .npz; got {str(path)!r}")
     if "meta" in arrays:
         raise ValueError("'meta' is reserved for the header")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    tmp = None
     try:
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "wb") as fh:
+            if hasattr(os, "fchmod"):  # mkstemp's 0o600 otherwise
+                os.fchmod(fh.fileno(), new_file_mode())
             np.savez(fh, meta=np.array(json.dumps(meta)), **arrays)  # type: ignore[arg-type]
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
+    except BaseException as exc:
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and naming_target(exc, path) is not exc:
+            raise naming_target(exc, path) from exc
         raise
 
 
