@@ -99,3 +99,37 @@ def fake_train(config: dict[str, Any], run_dir: str) -> None:
              timesteps=[0, cfg["max_timesteps"]], **cfg)  # fmt: skip
     with open(path.parents[1] / "calls.txt", "a") as f:
         f.write(f"{path.parent.name}/{path.name}\n")
+
+
+class _Crash(Exception):
+    pass
+
+
+def interrupted_run(run_dir: Path, at: int = 200, **config: Any) -> Path:
+    """A real, tiny FIFO run (InvertedPendulum-v5, 300 steps, evaluations at 0/120/240/300, a
+    checkpoint every 100 steps) that crashed right after its checkpoint at step ``at``: its
+    ``state.json`` names ``checkpoint-000000200``, as a killed run's would."""
+    from mapreplay.config import TrainConfig
+    from mapreplay.train import _Run, train
+
+    cfg = TrainConfig(**{**TINY_RUN, "memory": "fifo", "checkpoint_every": 100, **config})
+    original = _Run._checkpoint
+
+    def checkpoint_then_crash(self: Any, status: str = "running") -> None:
+        original(self, status)
+        if self.t == at:
+            raise _Crash
+
+    _Run._checkpoint = checkpoint_then_crash  # type: ignore[method-assign]
+    try:
+        train(cfg, run_dir)
+    except _Crash:
+        pass
+    finally:
+        _Run._checkpoint = original  # type: ignore[method-assign]
+    return run_dir
+
+
+# the settings of tests/test_train.py's small runs (a few seconds each)
+TINY_RUN: dict[str, Any] = dict(max_timesteps=300, start_timesteps=150, eval_freq=120,
+                                eval_episodes=2, progress=False)

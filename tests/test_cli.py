@@ -172,3 +172,87 @@ def test_train_with_float16_contexts(tmp_path):
     assert mem.params["context_dtype"] == "float16" and mem._ctx.dtype.name == "float16"
     bad = mapreplay("train", "--context-dtype", "float8", "--runs-dir", str(tmp_path), *FLAGS)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+
+
+# ------------------------------------------------------------------------------------------------
+# --resume on a run folder that cannot be resumed: one line naming the file, exit 2, no change
+
+CKPT = "checkpoint-000000200"
+
+
+@pytest.fixture(scope="module")
+def interrupted(tmp_path_factory):
+    from run_fixtures import interrupted_run
+
+    return interrupted_run(tmp_path_factory.mktemp("interrupted") / "run")
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    from mapreplay.config import TrainConfig
+    from mapreplay.train import train
+
+    root = tmp_path_factory.mktemp("finished")
+    return train(TrainConfig(memory="fifo", max_timesteps=160, start_timesteps=160, eval_freq=80,
+                             eval_episodes=1, progress=False), root / "run")
+
+
+def _files(run):
+    return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*"))
+            if p.is_file() and p.name != ".lock"}
+
+
+@pytest.mark.parametrize("damage, names", [
+    (lambda run: (run / CKPT / "memory.npz").unlink(), f"{CKPT}' is incomplete (no memory.npz)"),
+    (lambda run: (run / CKPT / "agent.pt").write_bytes(b"garbage"), f"{CKPT}/agent.pt' is damaged"),
+    (lambda run: (run / CKPT / "loop.json").write_text('{"timestep": 200}'), f"{CKPT}/loop.json' is damaged"),
+    (lambda run: (run / "state.json").write_text('{"status": "running", "checkpoint": 5}'),
+     "state.json' is damaged"),
+    (lambda run: (run / "state.json").unlink(), "state.json' is missing"),
+])
+def test_resume_of_a_damaged_run_is_one_line_and_exit_2(interrupted, tmp_path, capsys, damage, names):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(interrupted, run)
+    damage(run)
+    before = _files(run)
+    assert main(["train", "--resume", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"mapreplay: error: '{run}/"), err
+    assert names in err and "Traceback" not in err
+    assert _files(run) == before
+
+
+def test_resume_of_a_run_being_trained_is_one_line_and_exit_2(interrupted, capsys):
+    """Item 8: a second --resume on a locked run was a 22-line RunLockedError and exit 1."""
+    import socket
+
+    from mapreplay.runlock import run_lock
+
+    before = _files(interrupted)
+    with run_lock(interrupted):
+        assert main(["train", "--resume", str(interrupted)]) == 2
+    err = capsys.readouterr().err
+    assert err == (f"mapreplay: error: {str(interrupted)!r} is being trained by another process (pid "
+                   f"{os.getpid()} on {socket.gethostname()}); wait for it to finish or stop it, then "
+                   "run this again\n")
+    assert _files(interrupted) == before
+
+
+def test_a_finished_run_with_a_damaged_summary_is_one_line_and_exit_2(finished, tmp_path, capsys):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(finished, run)
+    (run / "summary.json").write_text('{"env": "InvertedPendulum-v5", "memo')
+    assert main(["train", "--resume", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert err == (f"mapreplay: error: {str(run / 'summary.json')!r} is damaged (JSONDecodeError: "
+                   "Unterminated string starting at: line 1 column 32 (char 31)); the run is finished, "
+                   "only its summary cannot be shown\n")
+    # an intact one: its summary
+    assert main(["train", "--resume", str(finished)]) == 0
+    out = capsys.readouterr()
+    assert out.err == ""
+    assert out.out.startswith(f"run folder:   {finished}\nfinal return: ")

@@ -244,6 +244,238 @@ def test_training_interrupted_survives_pickling(tmp_path):
     assert str(exc) == f"interrupted at step 1200; checkpoint saved in {tmp_path}"
 
 
+# ------------------------------------------------------------------------------------------------
+# nothing a user feeds it may break a map or lose a run: checkpoints, state.json, resume
+
+CKPT = "checkpoint-000000200"
+NOTHING = ("the run cannot continue from it (nothing was changed): restore it, or start the run "
+           "again in another folder")
+
+
+@pytest.fixture(scope="module")
+def interrupted(tmp_path_factory):
+    """A FIFO run (SMALL, checkpoint every 100 steps) killed right after its checkpoint at 200."""
+    from run_fixtures import interrupted_run
+
+    return interrupted_run(tmp_path_factory.mktemp("interrupted") / "run")
+
+
+def copy_run(run, dest):
+    import shutil
+
+    shutil.copytree(run, dest)
+    return dest
+
+
+def snapshot(run):
+    """Every file of a run folder (but its lock) and its bytes."""
+    return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*"))
+            if p.is_file() and p.name != ".lock"}
+
+
+def hint(run, ckpt=CKPT):
+    return (f"to continue from its newest complete checkpoint, {ckpt}, write "
+            f'{{"status": "interrupted", "checkpoint": "{ckpt}"}} into {str(run / "state.json")!r}')
+
+
+def test_a_sigterm_at_a_checkpoint_step_never_deletes_that_checkpoint(runs, tmp_path, monkeypatch):
+    """Item 6: SIGTERM arriving right after the checkpoint of step 200. The second checkpoint of
+    the same step must not delete the first: here a kill is simulated the moment anything
+    deletes the checkpoint state.json names."""
+    import shutil
+
+    import mapreplay.train as train_mod
+
+    original, rmtree = _Run._checkpoint, shutil.rmtree
+
+    def checkpoint_then_sigterm(self, status="running"):
+        original(self, status)
+        if self.t == 200 and status == "running":
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)  # the handler runs: the loop's stop flag is set
+
+    def rmtree_then_killed(path, *a, **kw):
+        named = json.loads((run / "state.json").read_text())["checkpoint"]
+        rmtree(path, *a, **kw)
+        if named and os.path.basename(path) == named:
+            raise RuntimeError("killed after deleting the checkpoint state.json names")
+
+    run = tmp_path / "term"
+    monkeypatch.setattr(_Run, "_checkpoint", checkpoint_then_sigterm)
+    monkeypatch.setattr(train_mod.shutil, "rmtree", rmtree_then_killed)
+    with pytest.raises(train_mod.TrainingInterrupted):
+        train(small(tmp_path, "fifo", checkpoint_every=100), run)
+    monkeypatch.undo()
+    assert json.loads((run / "state.json").read_text()) == {
+        "status": "interrupted", "checkpoint": CKPT, "timestep": 200}
+    assert sorted(p.name for p in run.iterdir() if "checkpoint" in p.name) == [CKPT]
+    assert resume(run) == run
+    assert results(run) == results(runs["fifo"])
+
+
+def test_resume_recovers_a_complete_temporary_checkpoint(runs, interrupted, tmp_path):
+    """Item 6: what the old code left after a kill between deleting and renaming: state.json
+    names checkpoint-000000200, and its complete copy sits in .checkpoint-000000200.tmp."""
+    run = copy_run(interrupted, tmp_path / "run")
+    (run / CKPT).rename(run / f".{CKPT}.tmp")
+    lines = []
+    assert resume(run, log=lines.append) == run
+    assert lines == [f"resuming {run} from {CKPT} (step 200)"]
+    assert results(run) == results(runs["fifo"])
+    assert not list(run.glob("*checkpoint-*"))  # renamed into place, then removed at the end
+
+
+def test_an_incomplete_temporary_checkpoint_is_refused_and_left_alone(interrupted, tmp_path):
+    run = copy_run(interrupted, tmp_path / "run")
+    (run / CKPT).rename(run / f".{CKPT}.tmp")
+    (run / f".{CKPT}.tmp" / "loop.json").unlink()
+    before = snapshot(run)
+    with pytest.raises(ValueError) as exc:
+        resume(run)
+    assert str(exc.value) == (
+        f"{str(run / CKPT)!r}, which state.json names, is missing, and its temporary copy "
+        f".{CKPT}.tmp lacks loop.json; {NOTHING}")
+    assert snapshot(run) == before
+
+
+def test_a_lost_state_json_is_refused_with_the_way_back(runs, interrupted, tmp_path):
+    """Item 7: without state.json the run used to start again from step 0 over its results."""
+    run = copy_run(interrupted, tmp_path / "run")
+    (run / "state.json").unlink()
+    before = snapshot(run)
+    with pytest.raises(ValueError) as exc:
+        resume(run)
+    path = str(run / "state.json")
+    assert str(exc.value) == (
+        f"{path!r} is missing, so where the run stands is unknown; nothing was changed; {hint(run)}")
+    assert snapshot(run) == before
+    # doing what the message says continues the run, to the uninterrupted run's results
+    (run / "state.json").write_text(json.dumps({"status": "interrupted", "checkpoint": CKPT}))
+    assert resume(run) == run and results(run) == results(runs["fifo"])
+
+
+@pytest.mark.parametrize("text, problem", [
+    ("[]", "expected a JSON object, got list []"),
+    ('"finished"', "expected a JSON object, got str 'finished'"),
+    ('{"status": "running", "checkpoint": 5}',
+     "checkpoint must be null or a folder name checkpoint-NNNNNNNNN; got 5"),  # item 8
+    ('{"status": "running", "checkpoint": "../elsewhere"}',
+     "checkpoint must be null or a folder name checkpoint-NNNNNNNNN; got '../elsewhere'"),
+    ('{"checkpoint": null}', "status must be one of running, interrupted, finished; got None"),
+    ('{"status": "runn', "Unterminated string starting at: line 1 column 12 (char 11)"),
+])
+def test_a_damaged_state_json_is_refused_and_left_alone(interrupted, tmp_path, text, problem):
+    """Items 7 and 8: valid JSON that is not an object used to restart the run from step 0;
+    ``"checkpoint": 5`` was a TypeError."""
+    run = copy_run(interrupted, tmp_path / "run")
+    (run / "state.json").write_text(text)
+    before = snapshot(run)
+    with pytest.raises(ValueError) as exc:
+        resume(run)
+    assert str(exc.value) == (f"{str(run / 'state.json')!r} is damaged ({problem}); nothing was "
+                              f"changed; {hint(run)}")
+    assert snapshot(run) == before
+
+
+def test_a_lost_state_json_of_a_finished_run_says_so(runs, tmp_path):
+    run = copy_run(runs["fifo"], tmp_path / "run")
+    (run / "state.json").unlink()
+    before = snapshot(run)
+    with pytest.raises(ValueError) as exc:
+        resume(run)
+    path = str(run / "state.json")
+    assert str(exc.value) == (
+        f"{path!r} is missing, so where the run stands is unknown; nothing was changed; summary.json "
+        f'is there, so the run probably finished: if it did, write {{"status": "finished", '
+        f'"checkpoint": null}} into {path!r}')
+    assert snapshot(run) == before
+
+
+def test_a_lost_state_json_with_nothing_logged_starts_again(tmp_path):
+    """A run that died between writing config.json and state.json has nothing to lose."""
+    cfg = small(tmp_path, "fifo", max_timesteps=160, start_timesteps=160)
+    run = train(cfg, tmp_path / "run")
+    want = results(run)
+    for name in ("state.json", "summary.json", "agent.pt", "memory.npz"):
+        (run / name).unlink()
+    (run / "metrics.csv").write_text(",".join(CSV_COLUMNS) + "\r\n")
+    assert resume(run) == run and results(run) == want
+
+
+def _drop_memory(run):
+    (run / CKPT / "memory.npz").unlink()
+
+
+def _garbage_agent(run):
+    (run / CKPT / "agent.pt").write_bytes(b"not a torch file\n")
+
+
+def _other_agent(run):  # a DDPG of 5-d states, as a checkpoint of another task would hold
+    import torch
+
+    from mapreplay.agents import DDPG
+
+    agent = DDPG(5, 1, -3.0, 3.0)
+    torch.save({"agent": agent.state_dict(), "torch_rng": torch.get_rng_state()}, run / CKPT / "agent.pt")
+
+
+def _edit_loop(change):
+    def edit(run):
+        path = run / CKPT / "loop.json"
+        loop = json.loads(path.read_text())
+        change(loop)
+        path.write_text(json.dumps(loop))
+    return edit
+
+
+@pytest.mark.parametrize("damage, file, why", [
+    (_drop_memory, "", None),
+    (_garbage_agent, "agent.pt", "UnpicklingError: Weights only load failed."),
+    (_other_agent, "agent.pt", "RuntimeError: Error(s) in loading state_dict for Actor: size mismatch "
+                               "for l1.weight: copying a param with shape torch.Size([400, 5])"),
+    (_edit_loop(lambda loop: loop.pop("noise_rng")), "loop.json", "no 'noise_rng'"),
+    (_edit_loop(lambda loop: loop.update(episode_num="3")), "loop.json",
+     "'episode_num' must be an integer; got '3'"),
+    (_edit_loop(lambda loop: loop["rows"][1].pop("memory_size")), "loop.json",
+     "'rows'[1]['memory_size'] must be a number; got None"),
+    (_edit_loop(lambda loop: loop.update(timestep=100)), "loop.json",
+     "timestep 100 in a checkpoint of step 200"),
+])
+def test_a_damaged_checkpoint_is_refused_and_left_alone(interrupted, tmp_path, damage, file, why):
+    """Item 8: each of these was a traceback (KeyError, UnpicklingError, FileNotFoundError,
+    RuntimeError) and the loop.json ones left metrics.csv.tmp behind."""
+    run = copy_run(interrupted, tmp_path / "run")
+    damage(run)
+    before = snapshot(run)
+    with pytest.raises(ValueError) as exc:
+        resume(run)
+    msg = str(exc.value)
+    if why is None:
+        assert msg == f"{str(run / CKPT)!r} is incomplete (no memory.npz); {NOTHING}"
+    else:
+        head = f"{str(run / CKPT / file)!r} is damaged or not from this run ("
+        assert msg.startswith(head + why) and msg.endswith(f"); {NOTHING}"), msg
+        assert "\n" not in msg and len(msg) < len(head) + 170 + len(NOTHING)
+    assert snapshot(run) == before  # no metrics.csv.tmp, nothing rewritten
+
+
+def test_resuming_past_max_timesteps_is_refused(interrupted, tmp_path):
+    """Item 8: a checkpoint at step 200 and max_timesteps edited down to 150 used to 'finish' at
+    step 200, past the configured end."""
+    run = copy_run(interrupted, tmp_path / "run")
+    data = json.loads((run / "config.json").read_text())
+    data["config"]["max_timesteps"] = 150
+    (run / "config.json").write_text(json.dumps(data))
+    before = snapshot(run)
+    with pytest.raises(ValueError) as exc:
+        resume(run)
+    assert str(exc.value) == (
+        f"{str(run / CKPT)!r} is at step 200, past max_timesteps = 150 in "
+        f"{str(run / 'config.json')!r}; the run cannot end there (nothing was changed): set "
+        "max_timesteps to 200 or more")
+    assert snapshot(run) == before
+
+
 def test_run_files_get_the_mode_the_umask_gives(tmp_path):
     """Item 12: mkstemp makes its files 0600; config.json, state.json, summary.json and
     memory.npz were renamed into place from one."""

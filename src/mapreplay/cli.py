@@ -111,6 +111,7 @@ def _one_line(boxed: str) -> str:
 
 
 def _train(args: list[str]) -> int:
+    from mapreplay.runlock import RunLockedError
     from mapreplay.train import TrainingInterrupted, load_config, resume, train
 
     if "--resume" in args or any(a.startswith("--resume=") for a in args):
@@ -127,12 +128,12 @@ def _train(args: list[str]) -> int:
             load_config(run_dir)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
-        print(f"mapreplay: resuming {run_dir}", file=sys.stderr)
-        try:
-            out = resume(run_dir, progress=progress)
+        try:  # "resuming ..." once the run folder has been checked: an error is the only line
+            out = resume(run_dir, progress=progress,
+                         log=lambda msg: print(f"mapreplay: {msg}", file=sys.stderr, flush=True))
         except TrainingInterrupted as exc:
             return _interrupted(exc)
-        except ValueError as exc:  # a damaged checkpoint
+        except (ValueError, RunLockedError) as exc:  # a damaged run folder; one being trained
             raise UsageError(str(exc)) from None
         _print_summary(out)
         return 0
@@ -142,6 +143,8 @@ def _train(args: list[str]) -> int:
         out = train(cfg)
     except TrainingInterrupted as exc:
         return _interrupted(exc)
+    except (ValueError, RunLockedError) as exc:
+        raise UsageError(str(exc)) from None
     _print_summary(out)
     return 0
 
@@ -176,16 +179,23 @@ def _print_summary(run_dir: Path) -> None:
     if not path.exists():
         print(f"run folder: {run_dir}")
         return
-    s = json.loads(path.read_text())
-    unit = "nodes" if s["memory"] == "gwr" else "rows"
-    print(f"run folder:   {run_dir}")
-    print(f"final return: {s['final_return']:.1f}   mean over evaluations: {s['mean_return']:.1f}")
-    print(
-        f"memory:       {s['memory_size']} {unit} for {s['timesteps']} transitions seen "
-        f"({100 * s['memory_size'] / max(s['timesteps'], 1):.0f} %), {_mb(s['memory_bytes'])}"
-    )
-    split = ", ".join(f"{k[:-2]} {v:.0f} s" for k, v in s["time_split_s"].items())
-    print(f"wall time:    {s['wall_s']:.0f} s ({split})")
+    try:
+        s = json.loads(path.read_text())
+        unit = "nodes" if s["memory"] == "gwr" else "rows"
+        split = ", ".join(f"{k[:-2]} {v:.0f} s" for k, v in s["time_split_s"].items())
+        lines = [
+            f"run folder:   {run_dir}",
+            f"final return: {s['final_return']:.1f}   mean over evaluations: {s['mean_return']:.1f}",
+            f"memory:       {s['memory_size']} {unit} for {s['timesteps']} transitions seen "
+            f"({100 * s['memory_size'] / max(s['timesteps'], 1):.0f} %), {_mb(s['memory_bytes'])}",
+            f"wall time:    {s['wall_s']:.0f} s ({split})",
+        ]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        why = f"{type(exc).__name__}: {exc}".splitlines()[0]
+        raise UsageError(
+            f"{str(path)!r} is damaged ({why}); the run is finished, only its summary cannot be shown"
+        ) from None
+    print("\n".join(lines))
 
 
 def _mb(nbytes: float) -> str:

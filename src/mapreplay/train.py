@@ -30,13 +30,15 @@ import json
 import math
 import os
 import platform
+import re
 import shutil
 import signal
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+import zipfile
+from collections.abc import Callable, Iterator
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -66,6 +68,9 @@ STATE_FILE = "state.json"
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
 SUMMARY_FILE = "summary.json"
+STATUSES = ("running", "interrupted", "finished")
+CHECKPOINT_NAME = re.compile(r"^checkpoint-\d{9}$")
+CHECKPOINT_FILES = ("agent.pt", "memory.npz", "episode.npz", "loop.json")
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -105,13 +110,19 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str] | None = None) -> Pa
     return _Run(cfg, _new_run_dir(cfg, run_dir), resume=False).run()
 
 
-def resume(run_dir: str | os.PathLike[str], progress: bool | None = None) -> Path:
+def resume(
+    run_dir: str | os.PathLike[str],
+    progress: bool | None = None,
+    log: Callable[[str], None] | None = None,
+) -> Path:
     """Continue the run in ``run_dir`` from its latest checkpoint (from the start when it has
-    none); ``ValueError`` when ``run_dir`` is not a run folder."""
+    none); ``ValueError`` (one line, naming the file) when ``run_dir`` is not a run folder or its
+    ``state.json`` or checkpoint is missing or damaged, and then nothing in it has changed.
+    ``log`` is called with one line saying where the run continues from, once that is known."""
     cfg = load_config(run_dir)
     if progress is not None:
         cfg.progress = progress
-    return _Run(cfg, Path(run_dir), resume=True).run()
+    return _Run(cfg, Path(run_dir), resume=True, log=log).run()
 
 
 def load_config(run_dir: str | os.PathLike[str]) -> TrainConfig:
@@ -272,8 +283,10 @@ class _StopFlag:
 
 
 class _Run:
-    def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool):
+    def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool,
+                 log: Callable[[str], None] | None = None):
         self.cfg, self.run_dir, self.resume = cfg, run_dir, resume
+        self.log = log or (lambda msg: None)
 
     # -------------------------------------------------------------------------------- set-up
 
@@ -310,6 +323,7 @@ class _Run:
         self.wall_before = 0.0  # seconds spent in earlier sessions of this run
         self.timer = _Timer()
         self.last_eval = math.nan
+        self.checkpoint_name: str | None = None  # the checkpoint state.json names
 
     def _fresh_start(self) -> None:
         self.state, _ = self.env.reset(seed=self.cfg.seed)
@@ -345,13 +359,15 @@ class _Run:
         try:
             if self.resume:
                 status = self._read_state()
-                if status.get("status") == "finished":
+                if status["status"] == "finished":  # returned as it is (the caller says so)
                     return self.run_dir
                 ckpt = status.get("checkpoint")
                 if ckpt:
-                    self._load_checkpoint(self.run_dir / ckpt)
+                    self._load_checkpoint(ckpt)
+                    self.log(f"resuming {self.run_dir} from {ckpt} (step {self.t})")
                 else:  # crashed before its first checkpoint: start again
                     self._fresh_start()
+                    self.log(f"resuming {self.run_dir} from the start (it has no checkpoint)")
             else:
                 self._fresh_start()
             self._loop()
@@ -482,40 +498,101 @@ class _Run:
             csv.writer(fh).writerow([_fmt(row[c]) for c in CSV_COLUMNS])
 
     def _write_metrics(self) -> None:
+        """``metrics.csv`` as ``self.rows`` say, atomically (a temporary file, then a rename)."""
         path = self.run_dir / METRICS_FILE
         tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(CSV_COLUMNS)
-            for row in self.rows:
-                writer.writerow([_fmt(row[c]) for c in CSV_COLUMNS])
-        os.replace(tmp, path)
+        try:
+            with open(tmp, "w", newline="") as fh:
+                writer = csv.writer(fh)
+                writer.writerow(CSV_COLUMNS)
+                for row in self.rows:
+                    writer.writerow([_fmt(row[c]) for c in CSV_COLUMNS])
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            raise
 
     # --------------------------------------------------------------------------- checkpoints
 
     def _read_state(self) -> dict[str, Any]:
+        """``state.json`` of the run being resumed, checked: ``ValueError`` (one line: the file,
+        what is wrong, how to recover) when it is missing, damaged or names no checkpoint folder.
+        Nothing is written either way."""
         path = self.run_dir / STATE_FILE
         if not path.exists():
-            return {}
+            if self._nothing_to_lose():  # died between config.json and state.json: start again
+                return {"status": "running", "checkpoint": None}
+            raise ValueError(f"{str(path)!r} is missing, so where the run stands is unknown; "
+                             f"nothing was changed; {self._recovery_hint()}")
         try:
             data = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{str(path)!r} is damaged ({exc})") from exc
-        return data if isinstance(data, dict) else {}
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{str(path)!r} is damaged ({_first_line(exc)}); nothing was changed; "
+                             f"{self._recovery_hint()}") from exc
+        problem = None
+        if not isinstance(data, dict):
+            problem = f"expected a JSON object, got {type(data).__name__} {_short(data)}"
+        elif data.get("status") not in STATUSES:
+            problem = f"status must be one of {', '.join(STATUSES)}; got {_short(data.get('status'))}"
+        elif data.get("checkpoint") is not None and not (
+            isinstance(data["checkpoint"], str) and CHECKPOINT_NAME.match(data["checkpoint"])
+        ):
+            problem = ("checkpoint must be null or a folder name checkpoint-NNNNNNNNN; got "
+                       f"{_short(data['checkpoint'])}")
+        if problem is not None:
+            raise ValueError(f"{str(path)!r} is damaged ({problem}); nothing was changed; "
+                             f"{self._recovery_hint()}")
+        return data
+
+    def _nothing_to_lose(self) -> bool:
+        """No evaluation logged, no checkpoint, no final files: starting again loses nothing."""
+        if (self.run_dir / SUMMARY_FILE).exists() or list(self.run_dir.glob("checkpoint-*")):
+            return False
+        if list(self.run_dir.glob(".checkpoint-*.tmp")):
+            return False
+        try:
+            with open(self.run_dir / METRICS_FILE, newline="") as fh:
+                return sum(1 for row in csv.reader(fh) if row) <= 1  # the header at most
+        except FileNotFoundError:
+            return True
+        except (OSError, UnicodeDecodeError, csv.Error):
+            return False
+
+    def _recovery_hint(self) -> str:
+        """How to get the run going again, for a message about a missing or damaged state.json."""
+        path = self.run_dir / STATE_FILE
+        summary = self.run_dir / SUMMARY_FILE
+        if summary.exists():
+            return (f"{SUMMARY_FILE} is there, so the run probably finished: if it did, write "
+                    f'{{"status": "finished", "checkpoint": null}} into {str(path)!r}')
+        found = _complete_checkpoints(self.run_dir)
+        if found:
+            return (f"to continue from its newest complete checkpoint, {found[-1]}, write "
+                    f'{{"status": "interrupted", "checkpoint": "{found[-1]}"}} into {str(path)!r}')
+        return "it holds no complete checkpoint to continue from: start the run again in another folder"
 
     def _write_state(self, status: str, checkpoint: str | None) -> None:
         _write_json(
             self.run_dir / STATE_FILE,
             {"status": status, "checkpoint": checkpoint, "timestep": self.t},
         )
+        self.checkpoint_name = checkpoint
 
     def _checkpoint(self, status: str = "running") -> None:
         """Write a complete checkpoint folder, then point ``state.json`` at it (the atomic
-        step), then delete the previous one: a crash at any moment leaves one good checkpoint."""
+        step), then delete the previous one: a crash at any moment leaves one good checkpoint,
+        and the one ``state.json`` names is never deleted before another has taken its place."""
         import torch
 
         name = f"checkpoint-{self.t:09d}"
         final = self.run_dir / name
+        if name == self.checkpoint_name and final.is_dir():
+            # this step is saved already (a SIGTERM at a checkpoint step): only the status changes
+            self._write_state(status, name)
+            return
         tmp = self.run_dir / f".{name}.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
@@ -544,63 +621,125 @@ class _Run:
             "wall_s": self.wall(),
             "last_eval": self.last_eval,
         }
-        (tmp / "loop.json").write_text(json.dumps(loop, default=_json_default))
+        (tmp / "loop.json").write_text(json.dumps(loop, default=_json_default))  # the last file
         for f in tmp.iterdir():
             with open(f, "rb") as fh:
                 os.fsync(fh.fileno())
-        if final.exists():
+        if final.exists():  # a leftover of a crash after its rename: state.json never named it
             shutil.rmtree(final)
         os.replace(tmp, final)
-        old = self._read_state().get("checkpoint")
+        old = self.checkpoint_name
         self._write_state(status, name)
         if old and old != name:
             shutil.rmtree(self.run_dir / old, ignore_errors=True)
 
-    def _load_checkpoint(self, path: Path) -> None:
+    def _load_checkpoint(self, name: str) -> None:
+        """Continue from checkpoint ``name`` (what ``state.json`` names) or, when a kill left
+        only that, from its complete temporary copy ``.name.tmp`` (renamed into place once it
+        has loaded). Every file is read and checked before the run folder is written to:
+        ``ValueError`` naming the file otherwise, and nothing changed."""
         import torch
+
+        final, tmp = self.run_dir / name, self.run_dir / f".{name}.tmp"
+        path = final if final.is_dir() else tmp
+        if not path.is_dir() or any(not (path / f).is_file() for f in CHECKPOINT_FILES):
+            missing = [f for f in CHECKPOINT_FILES if not (path / f).is_file()]
+            what = (f"{str(final)!r}, which state.json names, is missing" if path == tmp
+                    else f"{str(final)!r} is incomplete")
+            if path == tmp and tmp.is_dir():
+                what += f", and its temporary copy {tmp.name} lacks {', '.join(missing)}"
+            elif path == final:
+                what += f" (no {', '.join(missing)})"
+            raise ValueError(f"{what}; the run cannot continue from it (nothing was changed): "
+                             "restore it, or start the run again in another folder")
+
+        def damaged(file: str, exc: BaseException | str) -> ValueError:
+            why = exc if isinstance(exc, str) else _first_line(exc)
+            return ValueError(f"{str(path / file)!r} is damaged or not from this run ({why}); the "
+                              "run cannot continue from it (nothing was changed): restore it, or "
+                              "start the run again in another folder")
 
         try:
             loop = json.loads((path / "loop.json").read_text())
+            _check_loop(loop)
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            raise damaged("loop.json", exc) from exc
+        step = int(name.split("-")[1])
+        if loop["timestep"] != step:
+            raise damaged("loop.json", f"timestep {loop['timestep']} in a checkpoint of step {step}")
+        if step > self.cfg.max_timesteps:
+            raise ValueError(
+                f"{str(path)!r} is at step {step}, past max_timesteps = {self.cfg.max_timesteps} in "
+                f"{str(self.run_dir / CONFIG_FILE)!r}; the run cannot end there (nothing was changed): "
+                f"set max_timesteps to {step} or more"
+            )
+        try:
             saved = torch.load(path / "agent.pt", weights_only=True)
+            self.agent.load_state_dict(saved["agent"])
+            torch.set_rng_state(saved["torch_rng"])
+        except Exception as exc:  # noqa: BLE001 - a damaged pickle raises nearly anything
+            raise damaged("agent.pt", exc) from exc
+        try:
+            memory = type(self.memory).load(path / "memory.npz")
+        except (OSError, ValueError) as exc:
+            raise damaged("memory.npz", exc) from exc
+        if (memory.state_dim, memory.action_dim) != (self.state_dim, self.action_dim):
+            raise damaged("memory.npz", f"a memory of {memory.state_dim}-d states and "
+                          f"{memory.action_dim}-d actions; {self.cfg.env} has {self.state_dim} and "
+                          f"{self.action_dim}")
+        try:
             with np.load(path / "episode.npz") as ep:
-                state, actions = ep["state"], ep["actions"]
-        except (OSError, json.JSONDecodeError, KeyError, RuntimeError, ValueError) as exc:
-            raise ValueError(f"{str(path)!r} is not a complete checkpoint ({exc})") from exc
-        self.agent.load_state_dict(saved["agent"])
-        torch.set_rng_state(saved["torch_rng"])
-        self.memory = type(self.memory).load(path / "memory.npz")
+                state = np.asarray(ep["state"])
+                actions = np.asarray(ep["actions"], self.act_dtype)
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            raise damaged("episode.npz", exc) from exc
+        if (state.shape != (self.state_dim,) or actions.ndim != 2
+                or actions.shape != (loop["episode_timesteps"], self.action_dim)):
+            raise damaged("episode.npz", f"state {state.shape} and actions {actions.shape}, "
+                          f"expected ({self.state_dim},) and "
+                          f"({loop['episode_timesteps']}, {self.action_dim})")
 
         # the training environment: the episode's reset, then its actions again
         start = loop["episode_start"]
-        if "seed" in start:
-            obs, _ = self.env.reset(seed=start["seed"])
-        else:
-            self.env.reset(seed=self.cfg.seed)  # any seed: the generator is replaced next
-            self.env.unwrapped.np_random = _generator_from(start["rng"])
-            obs, _ = self.env.reset()
-        for action in actions:
-            obs, *_ = self.env.step(action)
+        try:
+            if "seed" in start:
+                obs, _ = self.env.reset(seed=start["seed"])
+            else:
+                self.env.reset(seed=self.cfg.seed)  # any seed: the generator is replaced next
+                self.env.unwrapped.np_random = _generator_from(start["rng"])
+                obs, _ = self.env.reset()
+            for action in actions:
+                obs, *_ = self.env.step(action)
+        except (AttributeError, KeyError, TypeError, ValueError) as exc:
+            raise damaged("loop.json", f"episode_start: {_first_line(exc)}") from exc
         if not np.array_equal(np.asarray(obs), state):
             raise ValueError(
                 f"{str(path)!r}: replaying the episode did not reproduce the saved state "
-                f"({self.cfg.env} is not deterministic here)"
+                f"({self.cfg.env} is not deterministic here, or the checkpoint is from another run)"
             )
+        try:
+            self.env.action_space.np_random.bit_generator.state = loop["action_space_rng"]
+            noise_rng = _generator_from(loop["noise_rng"])
+            np.random.set_state(loop["numpy_global_rng"])  # noqa: NPY002
+        except (AttributeError, KeyError, TypeError, ValueError) as exc:
+            raise damaged("loop.json", f"random state: {_first_line(exc)}") from exc
+        self.memory = memory
         self.state = obs
         self.episode_actions = list(actions)
-        self.env.action_space.np_random.bit_generator.state = loop["action_space_rng"]
-        self.noise_rng = _generator_from(loop["noise_rng"])
-        np.random.set_state(loop["numpy_global_rng"])  # noqa: NPY002
-        self.t = int(loop["timestep"])
-        self.episode_num = int(loop["episode_num"])
-        self.episode_timesteps = int(loop["episode_timesteps"])
+        self.noise_rng = noise_rng
+        self.t = step
+        self.episode_num = loop["episode_num"]
+        self.episode_timesteps = loop["episode_timesteps"]
         self.episode_return = float(loop["episode_return"])
         self.episode_start = start
         self.rows = loop["rows"]
         self.timer = _Timer(loop["timer"])
         self.wall_before = float(loop["wall_s"])
         self.last_eval = float(loop["last_eval"])
+        if path == tmp:  # recovered: the complete copy takes the name state.json gives it
+            os.replace(tmp, final)
         self._write_metrics()  # drop rows written after the checkpoint; they come again
-        self._write_state("running", path.name)
+        self._write_state("running", name)
 
     # ------------------------------------------------------------------------------- the end
 
@@ -626,10 +765,78 @@ class _Run:
             "time_split_s": {k: last[k] for k in TIME_KEYS},
         }
         _write_json(self.run_dir / SUMMARY_FILE, summary)
-        old = self._read_state().get("checkpoint")
+        old = self.checkpoint_name
         self._write_state("finished", None)
         if old:
             shutil.rmtree(self.run_dir / old, ignore_errors=True)
+
+
+def _first_line(exc: BaseException, limit: int = 160) -> str:
+    """An exception as one short line (torch's and pickle's messages run over many lines); its
+    type named unless it is a ``ValueError``, whose messages here say what was wrong."""
+    text = " ".join(ln.strip() for ln in str(exc).splitlines() if ln.strip())
+    if not isinstance(exc, ValueError) or not text:
+        text = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _is_num(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _check_loop(loop: Any) -> None:
+    """``ValueError`` naming the first entry of a checkpoint's ``loop.json`` that is missing or
+    of the wrong type (checked before anything of it is used)."""
+    if not isinstance(loop, dict):
+        raise ValueError(f"expected a JSON object, got {type(loop).__name__}")
+    kinds: dict[str, tuple[Any, str]] = {
+        "timestep": (_is_int, "an integer"),
+        "episode_num": (_is_int, "an integer"),
+        "episode_timesteps": (_is_int, "an integer"),
+        "episode_return": (_is_num, "a number"),
+        "episode_start": (lambda x: isinstance(x, dict) and ("seed" in x or "rng" in x),
+                          "an object with seed or rng"),
+        "action_space_rng": (lambda x: isinstance(x, dict), "an object"),
+        "noise_rng": (lambda x: isinstance(x, dict), "an object"),
+        "numpy_global_rng": (lambda x: isinstance(x, dict), "an object"),
+        "rows": (lambda x: isinstance(x, list), "a list"),
+        "timer": (lambda x: isinstance(x, dict), "an object"),
+        "wall_s": (_is_num, "a number"),
+        "last_eval": (_is_num, "a number"),
+    }
+    for key, (ok, what) in kinds.items():
+        if key not in loop:
+            raise ValueError(f"no {key!r}")
+        if not ok(loop[key]):
+            raise ValueError(f"{key!r} must be {what}; got {_short(loop[key])}")
+    if loop["timestep"] < 0 or loop["episode_timesteps"] < 0 or loop["episode_num"] < 0:
+        raise ValueError("timestep, episode_num and episode_timesteps must be >= 0")
+    for i, row in enumerate(loop["rows"]):
+        if not isinstance(row, dict):
+            raise ValueError(f"'rows'[{i}] must be an object; got {_short(row)}")
+        for col in CSV_COLUMNS:
+            if not _is_num(row.get(col)):
+                raise ValueError(f"'rows'[{i}][{col!r}] must be a number; got {_short(row.get(col))}")
+    for key in TIME_KEYS:
+        if not _is_num(loop["timer"].get(key)):
+            raise ValueError(f"'timer'[{key!r}] must be a number; got {_short(loop['timer'].get(key))}")
+
+
+def _complete_checkpoints(run_dir: Path) -> list[str]:
+    """The checkpoint folders of ``run_dir`` that hold every file, oldest first."""
+    return sorted(
+        p.name for p in run_dir.glob("checkpoint-*")
+        if CHECKPOINT_NAME.match(p.name) and all((p / f).is_file() for f in CHECKPOINT_FILES)
+    )
 
 
 def _fmt(value: Any) -> str:
