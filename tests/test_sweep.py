@@ -92,6 +92,75 @@ def test_bad_sweep_files_are_refused(tmp_path: Path, change: dict[str, Any], mes
         sw.build_sweep(grid(**change), tmp_path)
 
 
+SMALL_TOML = """
+seeds = 2
+
+[base]
+env = "InvertedPendulum-v5"
+max_timesteps = 600
+habituation_threshold = 1.0
+{base}
+
+[[settings]]
+name = "baseline"
+memory = "fifo"
+
+[[settings]]
+name = "aT0.9"
+activation_threshold = 0.9
+{setting}
+"""
+
+
+@pytest.mark.parametrize("base, setting, message", [
+    ("", "habituation_threshold = 1.5",
+     "settings[1] (aT0.9): habituation_threshold must be in (0, 1]; got 1.5"),
+    ("", 'habituation_threshold = "high"',
+     "settings[1] (aT0.9): habituation_threshold must be a finite number; got 'high'"),
+    ('max_timesteps = "600"', "",
+     "settings[0] (baseline): max_timesteps must be a positive integer; got '600'"),
+    ("", "env = []", "settings[1] (aT0.9): env = [] names no environment; give an id or a list of ids"),
+    ("", 'env = ["Reacher-v5", 3]',
+     "settings[1] (aT0.9): env must be an environment id or a list of ids; got ['Reacher-v5', 3]"),
+])
+def test_every_trial_is_checked_before_anything_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], base: str, setting: str, message: str
+) -> None:
+    """Item 9: these used to pass the dry run and fail in every trial (env = [] gave 0 trials
+    and exit 0); now the dry run shows the error, in one line, and nothing is written."""
+    cfg = tmp_path / "s.toml"
+    text = SMALL_TOML.replace("{base}", base).replace("{setting}", setting)
+    if base.startswith("max_timesteps"):
+        text = text.replace("max_timesteps = 600\n", "")
+    cfg.write_text(text)
+    storage = tmp_path / "sweeps"
+    for extra in (["--dry-run"], ["--local"]):
+        assert sw.main([str(cfg), "--storage", str(storage), *extra]) == 2
+        assert capsys.readouterr().err == f"mapreplay sweep: {cfg}: {message}\n"
+    assert not storage.exists()
+
+
+@pytest.mark.parametrize("write, message", [
+    (None, "cannot read the sweep file {cfg}: No such file or directory"),
+    (lambda p: p.mkdir(), "cannot read the sweep file {cfg}: Is a directory"),
+    (lambda p: p.write_bytes(b'name = "caf\xe9"\n'),
+     "{cfg}: not a text file in UTF-8, as TOML must be ('utf-8' codec can't decode byte 0xe9 in "
+     "position 11: invalid continuation byte)"),
+    (lambda p: p.write_text("base = 3\n[[settings]]\nname = 'a'\n"),
+     "{cfg}: base must be a table of TrainConfig settings ([base]); got 3"),
+    (lambda p: p.write_text("settings = [3]\n"), "{cfg}: settings[0] must be a table ([[settings]]); got 3"),
+])
+def test_an_unreadable_sweep_file_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], write: Any, message: str
+) -> None:
+    """Item 9: each of these was a traceback (FileNotFoundError, UnicodeDecodeError, TypeError)."""
+    cfg = tmp_path / "s.toml"
+    if write is not None:
+        write(cfg)
+    assert sw.main([str(cfg), "--storage", str(tmp_path / "sweeps"), "--dry-run"]) == 2
+    assert capsys.readouterr().err == f"mapreplay sweep: {message.format(cfg=cfg)}\n"
+
+
 def test_load_sweep_reads_toml_and_the_shipped_configs_parse(tmp_path: Path) -> None:
     configs = sorted((TESTS.parent / "configs").glob("*.toml"))
     assert len(configs) >= 10

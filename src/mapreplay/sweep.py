@@ -180,6 +180,10 @@ def load_sweep(path: str | os.PathLike[str], storage: str | os.PathLike[str] = D
     try:
         with open(path, "rb") as f:
             data = tomllib.load(f)
+    except OSError as exc:
+        raise SweepError(f"cannot read the sweep file {path}: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise SweepError(f"{path}: not a text file in UTF-8, as TOML must be ({exc})") from exc
     except tomllib.TOMLDecodeError as exc:
         raise SweepError(f"{path}: not valid TOML ({exc})") from exc
     return build_sweep(data, storage, name=path.stem, source=path)
@@ -203,7 +207,10 @@ def build_sweep(
         raise SweepError(f"{where}: name and results may use only letters, digits, . _ -")
     results = (Path(storage) / results_name).resolve()
     fields = _config_fields()
-    base = dict(data.get("base", {}))
+    base = data.get("base", {})
+    if not isinstance(base, dict):
+        raise SweepError(f"{where}: base must be a table of TrainConfig settings ([base]); got {base!r}")
+    base = dict(base)
     seeds = _seeds(data.get("seeds", 1), where)
 
     def check_keys(table: dict[str, Any], what: str, extra: set[str]) -> None:
@@ -222,6 +229,8 @@ def build_sweep(
     names: list[str] = []
     seen: set[Path] = set()
     for i, raw in enumerate(settings):
+        if not isinstance(raw, dict):
+            raise SweepError(f"{where}: settings[{i}] must be a table ([[settings]]); got {raw!r}")
         s = dict(raw)
         sname = s.pop("name", None)
         what = f"settings[{i}]" + (f" ({sname})" if sname else "")
@@ -237,7 +246,14 @@ def build_sweep(
                 raise SweepError(f"{where}: {what}: a matched capacity is for memory = 'fifo'")
             merged["capacity"] = fields["capacity"]  # a placeholder until it is resolved
         envs = merged.pop("env", fields["env"])
-        for env in envs if isinstance(envs, list) else [envs]:
+        env_list = envs if isinstance(envs, list) else [envs]
+        if not env_list:
+            raise SweepError(f"{where}: {what}: env = [] names no environment; give an id or a list of ids")
+        bad_env = [e for e in env_list if not isinstance(e, str) or not e]
+        if bad_env:
+            raise SweepError(f"{where}: {what}: env must be an environment id or a list of ids; "
+                             f"got {envs!r}")
+        for env in env_list:
             for seed in s_seeds:
                 cfg = {**fields, **merged, "env": env, "seed": seed, "progress": False,
                        "torch_threads": 1}  # fmt: skip
@@ -245,6 +261,7 @@ def build_sweep(
                 run_name = f"{env}__{memory}__{seed}"
                 cfg["runs_dir"] = str(results / sname)
                 cfg["run_name"] = run_name
+                _check_config(cfg, f"{where}: {what}")
                 run_dir = results / sname / run_name
                 if run_dir in seen:
                     raise SweepError(f"{where}: {what}: {sname}/{run_name} appears twice")
@@ -262,6 +279,17 @@ def build_sweep(
             if target[0].match is not None:
                 raise SweepError(f"{where}: {t.setting}: matches another matched setting")
     return Sweep(name, results, trials, source, names)
+
+
+def _check_config(cfg: dict[str, Any], where: str) -> None:
+    """A trial's whole configuration, checked as ``train`` will check it (all but the
+    environment, which is made only when the trial runs): ``SweepError`` before anything runs."""
+    from mapreplay.config import TrainConfig
+
+    try:
+        TrainConfig.from_dict(cfg).validate(check_env=False)
+    except (TypeError, ValueError) as exc:
+        raise SweepError(f"{where}: {exc}") from exc
 
 
 # ---------------------------------------------------------------------------------------------
