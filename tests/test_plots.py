@@ -199,3 +199,85 @@ def test_completion(tmp_path: Path) -> None:
 def test_empty_dir_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert plots.main([str(tmp_path)]) == 1
     assert "no run folders" in capsys.readouterr().err
+
+
+HEADER = "timestep,eval_return_mean,eval_return_std,memory_size,memory_bytes,wall_s,steps_per_s\r\n"
+
+
+def test_an_unreadable_run_folder_is_left_out_with_a_warning(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Item 10: one damaged folder used to abort the whole report, and a half-written last row
+    was read as data (its memory_bytes 12, the rest NaN)."""
+    root = tmp_path / "runs"
+    kw = {"returns": [1, 3], "sizes": [2, 4], "wall_s": [0, 1], "bytes_per_item": 100}
+    at_run(root / "a", 0.9, seed=0, **kw)
+    broken = {
+        "cut_in_a_field": HEADER + "0,1,1.0,2,200,0,0.0\r\n100,5,1.0,30,12",
+        "cut_in_the_last_field": HEADER + "0,1,1.0,2,200,0,0.0\r\n100,5,1.0,30,3000,2,5",
+        "short_row": HEADER + "0,1,1.0,2,200,0,0.0\r\n100,5,1.0\r\n",
+        "not_a_number": HEADER + "0,1,1.0,2,200,0,0.0\r\n100,5,1.0,30,3000,2,abc\r\n",
+        "no_header": "0,1,1.0,2,200,0,0.0\r\n",
+    }
+    for i, (name, text) in enumerate(broken.items(), start=1):
+        at_run(root / name, 0.9, seed=i, **kw)
+        (root / name / "metrics.csv").write_text(text, newline="")
+    at_run(root / "config_cut", 0.9, seed=7, **kw)
+    (root / "config_cut" / "config.json").write_text('{"config": {"env": "Inv')
+    at_run(root / "config_list", 0.9, seed=8, **kw)
+    (root / "config_list" / "config.json").write_text("[]")
+    at_run(root / "config_seed", 0.9, seed="x", **kw)
+
+    assert plots.main([str(root), "--out", str(tmp_path / "out")]) == 0
+    err = capsys.readouterr().err.splitlines()
+
+    def left_out(name: str, why: str) -> str:
+        return f"mapreplay plot: warning: left out {root / name}: {why}"
+
+    m, c = "metrics.csv", "config.json"
+    assert err == [
+        left_out("config_cut", f"{root / 'config_cut' / c}: not readable JSON (JSONDecodeError: "
+                               "Unterminated string starting at: line 1 column 20 (char 19))"),
+        left_out("config_list", f"{root / 'config_list' / c}: expected a JSON object; got list"),
+        left_out("config_seed", f"{root / 'config_seed' / c}: not a readable run config (ValueError: "
+                                "invalid literal for int() with base 10: 'x')"),
+        left_out("cut_in_a_field", f"{root / 'cut_in_a_field' / m}: ends in the middle of a row "
+                                   "(a truncated file?)"),
+        left_out("cut_in_the_last_field", f"{root / 'cut_in_the_last_field' / m}: ends in the middle "
+                                          "of a row (a truncated file?)"),
+        left_out("no_header", f"{root / 'no_header' / m}: the header lacks the column(s) timestep, "
+                              "eval_return_mean, eval_return_std, memory_size, memory_bytes, wall_s, "
+                              "steps_per_s"),
+        left_out("not_a_number", f"{root / 'not_a_number' / m}: line 3: steps_per_s = 'abc' is not a "
+                                 "number"),
+        left_out("short_row", f"{root / 'short_row' / m}: line 3 has 3 values for the 7 columns of "
+                              "the header"),
+    ]
+    runs = pd.read_csv(tmp_path / "out" / "runs.csv")
+    assert list(runs["path"]) == ["a"] and list(runs["final_bytes"]) == [400]
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "**Left out, unreadable (8):** `config_cut` (" in md
+
+    # nothing readable at all: the error says so
+    (root / "a" / "metrics.csv").write_text(HEADER + "0,1")
+    assert plots.main([str(root), "--out", str(tmp_path / "out2")]) == 1
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        f"mapreplay plot: no readable run folders under {root} (9 left out)")
+
+
+def test_a_finished_run_whose_metrics_stop_early_is_unfinished(tmp_path: Path) -> None:
+    """Item 10: state.json says finished but metrics.csv stops at step 50 of 100: reported as
+    unfinished (it was counted as finished)."""
+    kw = {"returns": [1, 2], "sizes": [1, 2], "wall_s": [0, 1]}
+    at_run(tmp_path / "whole", 0.9, seed=0, **kw)
+    early = at_run(tmp_path / "early", 0.9, seed=1, timesteps=[0, 50], finished=True, **kw)
+    assert is_complete(early) and not load_run(early).complete
+    warnings: list[str] = []
+    plots.make_report(tmp_path, tmp_path / "out", warn=warnings.append)
+    assert warnings == [f"{early}: state.json says finished, but metrics.csv stops at step 50 of 100; "
+                        "counted as unfinished"]
+    runs = pd.read_csv(tmp_path / "out" / "runs.csv")
+    assert dict(zip(runs["path"], runs["complete"], strict=True)) == {"whole": True, "early": False}
+    s = pd.read_csv(tmp_path / "out" / "summary.csv")
+    assert (s["seeds"][0], s["complete"][0]) == (2, 1)
+    assert "**1 unfinished run**" in (tmp_path / "out" / "report.md").read_text()

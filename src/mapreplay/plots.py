@@ -24,14 +24,22 @@ import argparse
 import math
 import sys
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
-from mapreplay.results import BASELINE, Run, find_run_dirs, load_run, signature
+from mapreplay.results import (
+    BASELINE,
+    Run,
+    RunFolderError,
+    find_run_dirs,
+    is_complete,
+    load_run,
+    signature,
+)
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -248,7 +256,8 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def report_markdown(summary: pd.DataFrame, runs: pd.DataFrame, root: Path, figures: list[str]) -> str:
+def report_markdown(summary: pd.DataFrame, runs: pd.DataFrame, root: Path, figures: list[str],
+                    skipped: Sequence[str] = ()) -> str:
     n_inc = int((~runs["complete"].astype(bool)).sum()) if len(runs) else 0
     n_env = summary["env"].nunique() if len(summary) else 0
     parts = [
@@ -265,6 +274,8 @@ def report_markdown(summary: pd.DataFrame, runs: pd.DataFrame, root: Path, figur
         "a FIFO, at the last evaluation; mean return is over all evaluations of a run.",
         "",
     ]
+    if skipped:
+        parts += [f"**Left out, unreadable ({len(skipped)}):** " + "; ".join(skipped), ""]
     parts += [f"![{f}]({f})" for f in figures if f.endswith(".png")]
     parts.append("")
     table_no = 2
@@ -424,9 +435,17 @@ def _save(fig: Any, out: Path, stem: str) -> list[str]:
 # entry point
 
 
-def make_report(results_dir: str | Path, out: str | Path | None = None) -> list[Path]:
+def _warn(msg: str) -> None:
+    print(f"mapreplay plot: warning: {msg}", file=sys.stderr, flush=True)
+
+
+def make_report(results_dir: str | Path, out: str | Path | None = None,
+                warn: Callable[[str], None] = _warn) -> list[Path]:
     """Read every run folder under ``results_dir``; write the figures, CSVs and ``report.md`` to
-    ``out`` (default ``results_dir/plots``). Returns the files written."""
+    ``out`` (default ``results_dir/plots``). Returns the files written. A run folder that cannot
+    be read (a damaged ``config.json``, a truncated ``metrics.csv``) is left out, with a
+    ``warn`` line naming it and the file (and a line in ``report.md``); one whose ``state.json``
+    says finished but whose metrics stop early is counted as unfinished, with a warning too."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -435,7 +454,21 @@ def make_report(results_dir: str | Path, out: str | Path | None = None) -> list[
     dirs = [d for d in find_run_dirs(root) if out_dir not in (d, *d.parents)]
     if not dirs:
         raise FileNotFoundError(f"no run folders (config.json + metrics.csv) under {root}")
-    runs = [load_run(d) for d in dirs]
+    runs, skipped = [], []
+    for d in dirs:
+        try:
+            run = load_run(d)
+        except RunFolderError as exc:
+            warn(f"left out {d}: {exc}")
+            skipped.append(f"`{d.relative_to(root) if d != root else '.'}` ({exc})")
+            continue
+        if not run.complete and is_complete(run.path, run.max_timesteps):
+            stops = f"stops at step {run.last_timestep:g}" if run.rows else "has no rows"
+            warn(f"{d}: state.json says finished, but metrics.csv {stops} of {run.max_timesteps}; "
+                 "counted as unfinished")
+        runs.append(run)
+    if not runs:
+        raise FileNotFoundError(f"no readable run folders under {root} ({len(skipped)} left out)")
     out_dir.mkdir(parents=True, exist_ok=True)
 
     table = runs_table(runs, root)
@@ -458,7 +491,7 @@ def make_report(results_dir: str | Path, out: str | Path | None = None) -> list[
     figures += _save(_tradeoff_figure(summary), out_dir, "fig4_tradeoff")
     written += figures
 
-    (out_dir / "report.md").write_text(report_markdown(summary, table, root, figures))
+    (out_dir / "report.md").write_text(report_markdown(summary, table, root, figures, skipped))
     written.append("report.md")
     return [out_dir / w for w in written]
 

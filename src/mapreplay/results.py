@@ -24,9 +24,18 @@ METRICS_FILE = "metrics.csv"
 SWEEP_META_FILE = "sweep.json"
 STATE_FILE = "state.json"
 
+# the columns every metrics.csv starts with (mapreplay.train.METRIC_COLUMNS)
+METRIC_COLUMNS = ("timestep", "eval_return_mean", "eval_return_std", "memory_size", "memory_bytes",
+                  "wall_s", "steps_per_s")
+
 # A FIFO whose capacity is at least the run's length never drops a row: the paper's baseline
 # (capacity 1,000,000 against 100,000 steps, Section 5.1).
 BASELINE = "baseline"
+
+
+class RunFolderError(ValueError):
+    """A run folder whose ``config.json``, ``metrics.csv`` or ``sweep.json`` cannot be read as
+    one (damaged, truncated, not what ``train`` writes); the message names the file."""
 
 
 def read_json(path: Path) -> dict[str, Any]:
@@ -215,21 +224,84 @@ class Run:
         return setting_of(self.config, self.meta)
 
     @property
+    def max_timesteps(self) -> int:
+        return int(self.config.get("max_timesteps", 0))
+
+    @property
+    def last_timestep(self) -> float:
+        """The step of the last row of ``metrics.csv`` (NaN when it has none)."""
+        return self.rows[-1]["timestep"] if self.rows else math.nan
+
+    @property
     def complete(self) -> bool:
-        return is_complete(self.path, int(self.config.get("max_timesteps", 0)))
+        """Finished (:func:`is_complete`) and its metrics reach ``max_timesteps``: a run whose
+        ``state.json`` says finished but whose ``metrics.csv`` stops early is not complete."""
+        return self.last_timestep >= self.max_timesteps and is_complete(self.path, self.max_timesteps)
 
 
 def load_run(run_dir: str | os.PathLike[str]) -> Run:
+    """Read a run folder; :class:`RunFolderError` naming the file when its ``config.json``,
+    ``metrics.csv`` or ``sweep.json`` is damaged (``metrics.csv`` truncated in a row included)."""
     run_dir = Path(run_dir)
-    config = run_config(read_json(run_dir / CONFIG_FILE))
+    config_path, meta_path = run_dir / CONFIG_FILE, run_dir / SWEEP_META_FILE
+    config = run_config(_read_json_file(config_path))
+    meta = _read_json_file(meta_path) if meta_path.is_file() else {}
+    run = Run(run_dir, config, [], meta)
+    try:  # what plot reads of the config, so that a bad value stops here, naming the file
+        _ = (run.setting, run.env, run.seed, run.max_timesteps)
+    except (TypeError, ValueError) as exc:
+        raise RunFolderError(f"{config_path}: not a readable run config ({_one_line(exc)})") from exc
+    run.rows = _read_metrics(run_dir / METRICS_FILE)
+    return run
+
+
+def _read_json_file(path: Path) -> dict[str, Any]:
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except (OSError, ValueError) as exc:  # JSONDecodeError and UnicodeDecodeError among them
+        raise RunFolderError(f"{path}: not readable JSON ({_one_line(exc)})") from exc
+    if not isinstance(data, dict):
+        raise RunFolderError(f"{path}: expected a JSON object; got {type(data).__name__}")
+    return data
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _read_metrics(path: Path) -> list[dict[str, float]]:
+    """The rows of a ``metrics.csv`` as floats; :class:`RunFolderError` unless every row is
+    whole (as many numbers as the header has columns, and the file ends with its line end)."""
+    try:
+        with open(path, newline="") as f:
+            text = f.read()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RunFolderError(f"{path}: not readable ({_one_line(exc)})") from exc
+    if text and not text.endswith("\n"):
+        raise RunFolderError(f"{path}: ends in the middle of a row (a truncated file?)")
+    reader = csv.reader(text.splitlines())
+    header = next(reader, None)
+    missing = [c for c in METRIC_COLUMNS if c not in (header or [])]
+    if missing:
+        raise RunFolderError(f"{path}: the header lacks the column(s) {', '.join(missing)}")
+    assert header is not None
     rows = []
-    with open(run_dir / METRICS_FILE, newline="") as f:
-        for row in csv.DictReader(f):
-            if row.get("timestep"):
-                rows.append({k: _num(v) for k, v in row.items() if k is not None})
-    meta_path = run_dir / SWEEP_META_FILE
-    meta = read_json(meta_path) if meta_path.is_file() else {}
-    return Run(run_dir, config, rows, meta)
+    for line, values in enumerate(reader, start=2):
+        if not values:
+            continue
+        if len(values) != len(header):
+            raise RunFolderError(f"{path}: line {line} has {len(values)} values for the "
+                                 f"{len(header)} columns of the header")
+        row = {}
+        for col, value in zip(header, values, strict=True):
+            try:
+                row[col] = float(value)
+            except ValueError:
+                raise RunFolderError(f"{path}: line {line}: {col} = {value!r} is not a number") from None
+        rows.append(row)
+    return rows
 
 
 def iter_runs(root: str | os.PathLike[str]) -> Iterator[Run]:

@@ -297,7 +297,12 @@ def _check_config(cfg: dict[str, Any], where: str) -> None:
 
 
 def final_memory_size(run_dir: Path) -> int:
-    rows = load_run(run_dir).rows
+    try:
+        rows = load_run(run_dir).rows
+    except ValueError as exc:  # RunFolderError: a damaged config.json or metrics.csv
+        raise SweepError(f"cannot read the final memory size of {run_dir}: {exc}") from exc
+    if not rows:
+        raise SweepError(f"{run_dir / 'metrics.csv'}: no rows, so no final memory size to match")
     return int(rows[-1]["memory_size"])
 
 
