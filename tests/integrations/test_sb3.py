@@ -27,11 +27,12 @@ from stable_baselines3.common.noise import NormalActionNoise  # noqa: E402
 from stable_baselines3.common.type_aliases import ReplayBufferSamples  # noqa: E402
 from stable_baselines3.common.vec_env import VecNormalize  # noqa: E402
 
-from mapreplay import Batch, GWRReplay  # noqa: E402
+from mapreplay import Batch, GWRReplay, MemoryFileError  # noqa: E402
 from mapreplay.integrations.sb3 import (  # noqa: E402
     GWRReplayBuffer,
     SB3Agent,
     StepCallback,
+    load_replay_buffer,
     load_sb3,
     make_sb3_model,
     memory_stats,
@@ -503,3 +504,116 @@ def test_sb3_agent_rescales_actions_to_sb3_units(monkeypatch):
         SB3Agent("td3", 2, 1, -np.inf, 1.0)
     with pytest.raises(RuntimeError, match="project's memory"):
         agent.model.replay_buffer.add()
+
+
+# ---------------------------------------------------------------------------------------------
+# loading a buffer: checked before it replaces anything (item 11)
+
+
+def _gwr_model(env=ENV, **kw):
+    return TD3("MlpPolicy", env, replay_buffer_class=GWRReplayBuffer, learning_starts=50,
+               batch_size=16, seed=0, device="cpu", policy_kwargs=dict(net_arch=[16]), **kw)
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    """A trained model's buffer as SB3 saves it (pickle) and its map as mapreplay saves it (npz),
+    beside the buffer of a plain SB3 model and of a model on a task of other shapes."""
+    from stable_baselines3.common.save_util import save_to_pkl
+
+    from mapreplay import FIFOReplay
+
+    tmp = tmp_path_factory.mktemp("buffers")
+    model = _gwr_model()
+    model.learn(120)
+    model.save_replay_buffer(tmp / "gwr.pkl")
+    model.replay_buffer.memory.save(tmp / "map.npz")
+    plain = TD3("MlpPolicy", ENV, buffer_size=200, learning_starts=1_000, seed=0, device="cpu",
+                policy_kwargs=dict(net_arch=[16]))
+    plain.learn(30)
+    plain.save_replay_buffer(tmp / "plain.pkl")
+    save_to_pkl(tmp / "pendulum.pkl", GWRReplayBuffer(10, spaces.Box(-8.0, 8.0, (3,), np.float32),
+                                                      ACT1, device="cpu"))
+    save_to_pkl(tmp / "two_envs.pkl", GWRReplayBuffer(10, model.observation_space, model.action_space,
+                                                      device="cpu", n_envs=2))
+    save_to_pkl(tmp / "not_a_buffer.pkl", {"observations": np.zeros(3)})
+    GWRReplay(3, 1, seed=0).save(tmp / "map3.npz")
+    FIFOReplay(4, 1).save(tmp / "fifo.npz")
+    return tmp, model.replay_buffer.sample(32)
+
+
+def test_load_replay_buffer_loads_a_buffer_of_the_model(saved):
+    tmp, want = saved
+    other = _gwr_model()
+    load_replay_buffer(other, tmp / "gwr.pkl")
+    assert isinstance(other.replay_buffer, GWRReplayBuffer) and other.replay_buffer.size() == 120
+    got = other.replay_buffer.sample(32)
+    assert all((w is None and g is None) or torch.equal(w, g) for w, g in zip(want, got))
+
+
+@pytest.mark.parametrize("name, message", [
+    ("plain.pkl", "'{f}' holds a ReplayBuffer, but this model's buffer is a GWRReplayBuffer: loading it "
+                  "would replace the one with the other (nothing was loaded)"),
+    ("pendulum.pkl", "'{f}' holds a buffer of observations (3,), actions (1,) and 1 environment(s); "
+                     "this model has observations (4,), actions (1,) and 1 (nothing was loaded)"),
+    ("two_envs.pkl", "'{f}' holds a buffer of observations (4,), actions (1,) and 2 environment(s); "
+                     "this model has observations (4,), actions (1,) and 1 (nothing was loaded)"),
+    ("not_a_buffer.pkl", "'{f}' holds a dict, not an SB3 replay buffer (nothing was loaded)"),
+    ("map.npz", "'{f}' is not an SB3 replay-buffer pickle (UnpicklingError: A load persistent id "
+                "instruction was encountered, but no persistent_load function was specified.); a "
+                "GWRReplay .npz (memory.save) loads with model.replay_buffer.load_memory(path)"),
+])
+def test_load_replay_buffer_refuses_another_buffer_and_changes_nothing(saved, name, message):
+    """A plain SB3 buffer silently replaced the map; one of other shapes failed at the next
+    learn; an .npz was a bare UnpicklingError."""
+    tmp, _ = saved
+    model = _gwr_model()
+    before = model.replay_buffer
+    with pytest.raises(ValueError) as exc:
+        load_replay_buffer(model, tmp / name)
+    assert str(exc.value) == message.format(f=tmp / name)
+    assert model.replay_buffer is before and before.size() == 0
+
+
+def test_a_plain_model_refuses_a_map(saved):
+    tmp, _ = saved
+    plain = TD3("MlpPolicy", ENV, buffer_size=200, seed=0, device="cpu", policy_kwargs=dict(net_arch=[16]))
+    before = plain.replay_buffer
+    with pytest.raises(ValueError, match=r"holds a GWRReplayBuffer, but this model's buffer is a "
+                                         r"ReplayBuffer"):
+        load_replay_buffer(plain, tmp / "gwr.pkl")
+    assert plain.replay_buffer is before
+    load_replay_buffer(plain, tmp / "plain.pkl")
+    assert type(plain.replay_buffer) is ReplayBuffer and plain.replay_buffer.size() == 30
+
+
+def test_load_memory_reads_a_saved_map_without_pickle(saved):
+    tmp, want = saved
+    model = _gwr_model()
+    model.replay_buffer.load_memory(tmp / "map.npz")
+    buf = model.replay_buffer
+    assert buf.size() == 120
+    got = buf.sample(32)  # the map and its random state: the same next batch as the saved model's
+    assert all(torch.equal(w, g) for w, g in zip(want[:5], got[:5]))
+    model.learn(20, reset_num_timesteps=False)  # and SB3 trains on with it
+    assert buf.size() == 140
+
+
+@pytest.mark.parametrize("name, error, message", [
+    ("map3.npz", ValueError, "'{f}' holds a map of 3-d states and 1-d actions; this buffer's are 2-d "
+                             "and 1-d (nothing was loaded)"),
+    ("fifo.npz", MemoryFileError, None),  # the memory's own messages (memory/base.py) name the file
+    ("gwr.pkl", MemoryFileError, None),  # a pickle: np.load(allow_pickle=False) refuses it
+])
+def test_load_memory_refuses_another_map_and_changes_nothing(saved, name, error, message):
+    tmp, _ = saved
+    buf = exact_buffer()
+    step(buf, [10, 20], [11, 21], [0.25], 2.5, False)
+    before = buf.memory
+    with pytest.raises(error) as exc:
+        buf.load_memory(tmp / name)
+    if message is not None:
+        assert str(exc.value) == message.format(f=tmp / name)
+    else:
+        assert str(exc.value).startswith(f"'{tmp / name}' ")
+    assert buf.memory is before and buf.size() == 1

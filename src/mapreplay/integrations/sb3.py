@@ -45,8 +45,8 @@ except ImportError as exc:  # the sb3 extra is optional
 from mapreplay.memory.base import Batch
 from mapreplay.memory.gwr import GWRReplay
 
-__all__ = ["ALGOS", "GWR_KEYWORDS", "GWRReplayBuffer", "SB3Agent", "StepCallback", "load_sb3",
-           "make_sb3_model", "memory_stats", "save_sb3"]
+__all__ = ["ALGOS", "GWR_KEYWORDS", "GWRReplayBuffer", "SB3Agent", "StepCallback", "load_replay_buffer",
+           "load_sb3", "make_sb3_model", "memory_stats", "save_sb3"]
 
 # the GWRReplay keywords the buffer accepts (its keyword-only parameters, seed included)
 GWR_KEYWORDS: tuple[str, ...] = tuple(
@@ -180,6 +180,24 @@ class GWRReplayBuffer(ReplayBuffer):
         """Bytes the map holds (``memory.nbytes``)."""
         return self.memory.nbytes
 
+    def load_memory(self, path: str | os.PathLike[str]) -> None:
+        """Replace the map with the one ``memory.save(path)`` wrote (a GWRReplay ``.npz``: arrays
+        and a JSON header, no pickle, so loading it runs no code from the file). Its states and
+        actions must have this buffer's dimensions: ``ValueError`` otherwise
+        (``MemoryFileError`` for a file that is not a GWRReplay memory), and the buffer is left
+        as it was. The episodes in progress when it was saved are not these environments', so
+        every chain is ended: the next ``add`` of each environment starts a new one."""
+        memory = GWRReplay.load(os.path.expanduser(os.fspath(path)))
+        want = (self.memory.state_dim, self.memory.action_dim)
+        if (memory.state_dim, memory.action_dim) != want:
+            raise ValueError(
+                f"{os.fspath(path)!r} holds a map of {memory.state_dim}-d states and "
+                f"{memory.action_dim}-d actions; this buffer's are {want[0]}-d and {want[1]}-d "
+                "(nothing was loaded)")
+        for i in range(self.n_envs):
+            memory.end_chain(i)
+        self.memory = memory
+
     def __repr__(self) -> str:
         return f"GWRReplayBuffer(n_envs={self.n_envs}, device={self.device}, {self.memory!r})"
 
@@ -305,15 +323,64 @@ def save_sb3(model: OffPolicyAlgorithm, folder: str | os.PathLike[str]) -> None:
     model.save_replay_buffer(os.path.join(folder, BUFFER_FILE))
 
 
+def load_replay_buffer(model: OffPolicyAlgorithm, path: str | os.PathLike[str]) -> None:
+    """``model.load_replay_buffer(path)``, checked before the buffer is replaced: the file must
+    hold a buffer of the model's kind (a :class:`GWRReplayBuffer` for a model with one, SB3's
+    own otherwise; SB3 would let a plain ``ReplayBuffer`` replace the map), and of its
+    observation and action shapes and number of environments (SB3 fails only at the next
+    ``learn``). ``ValueError`` otherwise, and ``model.replay_buffer`` is left as it was.
+
+    SB3's buffer files are pickles: loading one runs code from it, so load only files you
+    trust. A map alone is saved without pickle by ``model.replay_buffer.memory.save(path)`` and
+    read back by ``model.replay_buffer.load_memory(path)``."""
+    from stable_baselines3.common.save_util import load_from_pkl
+    from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
+
+    name = os.fspath(path)
+    try:
+        loaded = load_from_pkl(name, model.verbose)
+    except OSError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - unpickling a file that is not one raises anything
+        why = " ".join(f"{type(exc).__name__}: {exc}".split())[:160]
+        raise ValueError(
+            f"{name!r} is not an SB3 replay-buffer pickle ({why}); a GWRReplay .npz "
+            "(memory.save) loads with model.replay_buffer.load_memory(path)") from exc
+    current = model.replay_buffer
+    if not isinstance(loaded, ReplayBuffer):
+        raise ValueError(f"{name!r} holds a {type(loaded).__name__}, not an SB3 replay buffer "
+                         "(nothing was loaded)")
+    if isinstance(current, GWRReplayBuffer) != isinstance(loaded, GWRReplayBuffer):
+        have = type(current).__name__ if current is not None else "none"
+        raise ValueError(
+            f"{name!r} holds a {type(loaded).__name__}, but this model's buffer is a {have}: "
+            "loading it would replace the one with the other (nothing was loaded)")
+    got = (loaded.observation_space.shape, loaded.action_space.shape, loaded.n_envs)
+    want = (model.observation_space.shape, model.action_space.shape, model.n_envs)
+    if got != want:
+        raise ValueError(
+            f"{name!r} holds a buffer of observations {got[0]}, actions {got[1]} and "
+            f"{got[2]} environment(s); this model has observations {want[0]}, actions {want[1]} "
+            f"and {want[2]} (nothing was loaded)")
+    if isinstance(loaded, HerReplayBuffer):  # the rest of SB3's load_replay_buffer
+        if model.env is None:
+            raise ValueError("a HerReplayBuffer needs the model's environment: load the model with env=")
+        loaded.set_env(model.env)
+        loaded.truncate_last_trajectory()
+    model.replay_buffer = loaded
+    model.replay_buffer.device = model.device  # as SB3's load_replay_buffer does (GH#1561)
+
+
 def load_sb3(algo: str, folder: str | os.PathLike[str], env: Any,
              device: str = "cpu") -> OffPolicyAlgorithm:
     """The model :func:`save_sb3` wrote into ``folder``, on ``env``, with its replay buffer.
     Continue with ``model.learn(n, reset_num_timesteps=False)``. SB3 resets ``env`` then (it
     keeps no observation of a loaded model), so every environment's episode in progress ends:
-    its chain in the map is ended here too."""
+    its chain in the map is ended here too. The buffer is read by :func:`load_replay_buffer`
+    (checked; a pickle, so only from a folder you trust)."""
     _, cls = _algo_class(algo)
     model = cls.load(os.path.join(folder, AGENT_FILE), env=env, device=device)
-    model.load_replay_buffer(os.path.join(folder, BUFFER_FILE))
+    load_replay_buffer(model, os.path.join(folder, BUFFER_FILE))
     buf = model.replay_buffer
     if isinstance(buf, GWRReplayBuffer):
         for i in range(buf.n_envs):
