@@ -354,6 +354,21 @@ def test_a_lost_state_json_is_refused_with_the_way_back(runs, interrupted, tmp_p
     assert resume(run) == run and results(run) == results(runs["fifo"])
 
 
+def test_a_lost_state_json_points_at_a_temporary_copy_when_it_is_all_there_is(interrupted, tmp_path):
+    run = copy_run(interrupted, tmp_path / "run")
+    (run / "state.json").unlink()
+    (run / CKPT).rename(run / f".{CKPT}.tmp")
+    with pytest.raises(ValueError) as exc:
+        resume(run)
+    path = str(run / "state.json")
+    assert str(exc.value) == (
+        f"{path!r} is missing, so where the run stands is unknown; nothing was changed; its newest "
+        f"complete checkpoint is the temporary copy .{CKPT}.tmp: to continue from it, write "
+        f'{{"status": "interrupted", "checkpoint": "{CKPT}"}} into {path!r}')
+    (run / "state.json").write_text(json.dumps({"status": "interrupted", "checkpoint": CKPT}))
+    assert resume(run) == run and json.loads((run / "state.json").read_text())["status"] == "finished"
+
+
 @pytest.mark.parametrize("text, problem", [
     ("[]", "expected a JSON object, got list []"),
     ('"finished"', "expected a JSON object, got str 'finished'"),

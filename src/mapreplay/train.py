@@ -572,6 +572,12 @@ class _Run:
         if found:
             return (f"to continue from its newest complete checkpoint, {found[-1]}, write "
                     f'{{"status": "interrupted", "checkpoint": "{found[-1]}"}} into {str(path)!r}')
+        copies = _complete_checkpoints(self.run_dir, temporary=True)
+        if copies:  # what a kill in the middle of a checkpoint's rename leaves
+            name = copies[-1][1:-4]
+            return (f"its newest complete checkpoint is the temporary copy {copies[-1]}: to continue "
+                    f'from it, write {{"status": "interrupted", "checkpoint": "{name}"}} into '
+                    f"{str(path)!r}")
         return "it holds no complete checkpoint to continue from: start the run again in another folder"
 
     def _write_state(self, status: str, checkpoint: str | None) -> None:
@@ -831,11 +837,14 @@ def _check_loop(loop: Any) -> None:
             raise ValueError(f"'timer'[{key!r}] must be a number; got {_short(loop['timer'].get(key))}")
 
 
-def _complete_checkpoints(run_dir: Path) -> list[str]:
-    """The checkpoint folders of ``run_dir`` that hold every file, oldest first."""
+def _complete_checkpoints(run_dir: Path, temporary: bool = False) -> list[str]:
+    """The checkpoint folders of ``run_dir`` that hold every file, oldest first (``temporary``:
+    the ``.checkpoint-NNNNNNNNN.tmp`` copies instead)."""
+    pattern = ".checkpoint-*.tmp" if temporary else "checkpoint-*"
     return sorted(
-        p.name for p in run_dir.glob("checkpoint-*")
-        if CHECKPOINT_NAME.match(p.name) and all((p / f).is_file() for f in CHECKPOINT_FILES)
+        p.name for p in run_dir.glob(pattern)
+        if CHECKPOINT_NAME.match(p.name[1:-4] if temporary else p.name)
+        and all((p / f).is_file() for f in CHECKPOINT_FILES)
     )
 
 
