@@ -46,12 +46,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--state-dim", type=int, default=17, help="d (HalfCheetah: 17, InvertedPendulum: 4)")
     ap.add_argument("--action-dim", type=int, default=6, help="A (HalfCheetah: 6, InvertedPendulum: 1)")
     ap.add_argument(
-        "--context-dtype", choices=CONTEXT_DTYPES, nargs="+", default=["float32", "float16"],
+        "--context-dtype",
+        choices=CONTEXT_DTYPES,
+        nargs="+",
+        default=["float32", "float16"],
         help="one map per dtype, each timed beside the FIFOs (float32: GWRReplay's default)",
     )
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     limit_threads(1)  # as in training: one BLAS thread (see mapreplay/threads.py)
+    # the search kernels are compiled on first use and cached on disk (numba): time that once
+    t0 = time.perf_counter()
+    probe = GWRReplay(D := args.state_dim, args.action_dim, seed=0)
+    probe.add(np.zeros(D), np.zeros(args.action_dim), np.ones(D), 0.0, False)
+    probe.sample(1)
+    print(
+        f"first add and sample (numba compiles the kernels, or loads them from its cache): "
+        f"{time.perf_counter() - t0:.2f} s\n"
+    )
     for i, dtype in enumerate(args.context_dtype):
         if i:
             print()

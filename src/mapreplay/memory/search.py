@@ -8,8 +8,8 @@ member ``j``. By the triangle inequality, per block,
 
     dist_j >= lb_c = sum_k alpha_k max(0, ||T_k - m_{c,k}|| - r_{c,k})   for every j in c,
 
-so the search measures the cell nearest by centre first, then every cell whose bound does not
-exceed the current second-best distance, and skips the others whole: a skipped node's distance
+so the search measures the cell with the lowest position bound first, then every cell whose
+bound does not exceed the current second-best distance, and skips the others whole: a skipped node's distance
 is strictly larger than the second best, so it is neither of the two best, ties included (ties go
 to the lower index, as brute force's). Inside a cell a node's distance is summed block by block
 and abandoned once the partial sum exceeds the second best (each block adds a non-negative term,
@@ -108,31 +108,47 @@ def _visit(c, T, w, ctx32, ctx16, half, alpha, head, nxt, best):
 
 
 @numba.njit(cache=True)
-def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_cells):
-    """See the module docstring. Returns (b, s, dist_b, nearest cell)."""
+def _cell_bound(T, centres, radii, alpha, c, first_block):
+    """sum over blocks k >= first_block of alpha_k max(0, ||T_k - m_{c,k}|| - r_{c,k})."""
     K1, d = T.shape
-    lb = np.empty(n_cells)
-    nearest, nearest_d = 0, math.inf
+    bound = 0.0
+    for k in range(first_block, K1 if first_block else 1):
+        s = 0.0
+        for i in range(d):
+            diff = T[k, i] - centres[c, k, i]
+            s += diff * diff
+        e = math.sqrt(s)
+        if e > radii[c, k]:
+            bound += alpha[k] * (e - radii[c, k])
+    return bound
+
+
+@numba.njit(cache=True)
+def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_cells):
+    """See the module docstring. Returns (b, s, dist_b).
+
+    First pass: every cell's bound from its position block alone (d operations a cell); the
+    cell with the lowest is measured first. Second pass: a cell whose position bound does not
+    already exceed the second best gets its context blocks' bound added, and is measured if
+    the whole bound does not exceed it either (the second best only falls, so a cell ruled out
+    stays out)."""
+    lb0 = np.empty(n_cells)
+    first, first_lb = 0, math.inf
     for c in range(n_cells):
-        bound, cd = 0.0, 0.0
-        for k in range(K1):
-            s = 0.0
-            for i in range(d):
-                diff = T[k, i] - centres[c, k, i]
-                s += diff * diff
-            e = math.sqrt(s)
-            cd += alpha[k] * e
-            if e > radii[c, k]:
-                bound += alpha[k] * (e - radii[c, k])
-        lb[c] = bound * (1.0 - _WIDEN)
-        if cd < nearest_d:
-            nearest, nearest_d = c, cd
+        lb0[c] = _cell_bound(T, centres, radii, alpha, c, 0) * (1.0 - _WIDEN)
+        if lb0[c] < first_lb:
+            first, first_lb = c, lb0[c]
     best = np.array([-1.0, -1.0, math.inf, math.inf])
-    _visit(nearest, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
-    for c in range(n_cells):  # the second best only falls, so a cell ruled out stays out
-        if c != nearest and lb[c] <= best[3]:
-            _visit(c, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
-    return int(best[0]), int(best[1]), best[2], nearest
+    _visit(first, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
+    for c in range(n_cells):
+        if c == first or lb0[c] > best[3]:
+            continue
+        if T.shape[0] > 1:
+            lb = (lb0[c] / (1.0 - _WIDEN) + _cell_bound(T, centres, radii, alpha, c, 1)) * (1.0 - _WIDEN)
+            if lb > best[3]:
+                continue
+        _visit(c, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
+    return int(best[0]), int(best[1]), best[2]
 
 
 @numba.njit(cache=True)
@@ -348,7 +364,7 @@ class CellIndex:
             self.nxt[prev] = r
         self.nxt[r], self.cell_of[r] = self.nxt[last], c
 
-    def search(self, T: np.ndarray, nodes: tuple, alpha: np.ndarray) -> tuple[int, int, float, int]:
+    def search(self, T: np.ndarray, nodes: tuple, alpha: np.ndarray) -> tuple[int, int, float]:
         w, ctx32, ctx16, half = nodes
         return search_cells(T, w, ctx32, ctx16, half, alpha, self.centres, self.radii, self.head, self.nxt,
                             self.n_cells)  # fmt: skip
