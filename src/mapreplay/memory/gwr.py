@@ -140,6 +140,7 @@ class GWRReplay:
         self._n_trans = 0  # linked transitions (= sum of T^C)
         self._chains: dict[int, _Chain] = {}
         self._nearest = 0  # the last BMU's search cell (where a node inserted for it goes)
+        self._nodes_cache: tuple | None = None
         # Algorithm 2 line 1: start with two random nodes (uniform [0, 1)^d, as the authors' code)
         for _ in range(2):
             self._new_node(
@@ -387,8 +388,11 @@ class GWRReplay:
     # best-matching units
 
     def _nodes(self) -> tuple:
-        """The node tables as the search kernels take them."""
-        return self.cells.arrays(self._w, self._ctx)
+        """The node tables as the search kernels take them (kept while the tables are)."""
+        cached = self._nodes_cache
+        if cached is None or cached[0] is not self._w or cached[1] is not self._ctx:
+            cached = self._nodes_cache = (self._w, self._ctx, self.cells.arrays(self._w, self._ctx))
+        return cached[2]
 
     def _dist(self, target: np.ndarray, rows: np.ndarray | slice) -> np.ndarray:
         """Gamma-GWR distance of the nodes ``rows``, in float64:

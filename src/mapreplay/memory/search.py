@@ -196,6 +196,35 @@ def remeasure(c, w, ctx32, ctx16, half, centres, radii, head, nxt, count):
 
 
 @numba.njit(cache=True)
+def moved(js, w, ctx32, ctx16, half, centres, radii, head, nxt, count, moves, cell_of):
+    """Nodes ``js`` moved: their cells' radii cover them again, and a cell whose members have
+    moved as often as it has members (at least 8) is re-measured."""
+    cover(js, w, ctx32, ctx16, half, centres, radii, cell_of)
+    for j in js:
+        c = cell_of[j]
+        moves[c] += 1
+        if moves[c] >= max(count[c], 8):
+            remeasure(c, w, ctx32, ctx16, half, centres, radii, head, nxt, count)
+            moves[c] = 0
+
+
+@numba.njit(cache=True)
+def link(j, c, w, ctx32, ctx16, half, centres, radii, head, nxt, count, cell_of):
+    """Node j joins cell c (an empty cell is centred on it) and the radii cover it."""
+    K1, d = centres.shape[1], centres.shape[2]
+    if count[c] == 0:
+        for k in range(K1):
+            for i in range(d):
+                centres[c, k, i] = _block(w, ctx32, ctx16, half, j, k, i)
+        radii[c] = 0.0
+    nxt[j] = head[c]
+    head[c] = j
+    count[c] += 1
+    cell_of[j] = c
+    cover(np.array([j]), w, ctx32, ctx16, half, centres, radii, cell_of)
+
+
+@numba.njit(cache=True)
 def _pair_dist(w, ctx32, ctx16, half, alpha, a, b):
     K1, d = alpha.shape[0], w.shape[1]
     total = 0.0
@@ -310,16 +339,8 @@ class CellIndex:
     def insert(self, j: int, c: int, nodes: tuple, alpha: np.ndarray, n: int) -> None:
         """Node j (already stored) joins cell c; a cell grown past its limit is split."""
         w, ctx32, ctx16, half = nodes
-        if self.count[c] == 0:  # an empty cell is centred on its first member
-            self.centres[c, 0] = w[j]
-            if self.blocks > 1:
-                self.centres[c, 1:] = (ctx16[j].view(np.float16) if half else ctx32[j])
-            self.radii[c] = 0.0
-        self.nxt[j] = self.head[c]
-        self.head[c] = j
-        self.count[c] += 1
-        self.cell_of[j] = c
-        cover(np.array([j]), w, ctx32, ctx16, half, self.centres, self.radii, self.cell_of)
+        link(j, c, w, ctx32, ctx16, half, self.centres, self.radii, self.head, self.nxt, self.count,
+             self.cell_of)  # fmt: skip
         if self.count[c] > max(MIN_SPLIT, 2 * math.isqrt(n)):
             new = self._reserve_cell()
             split(c, new, w, ctx32, ctx16, half, alpha, self.centres, self.radii, self.head, self.nxt,
@@ -330,13 +351,8 @@ class CellIndex:
         """Nodes ``js`` moved: their cells' radii cover them again; a cell whose members have
         moved as often as it has members is re-measured."""
         w, ctx32, ctx16, half = nodes
-        cover(js, w, ctx32, ctx16, half, self.centres, self.radii, self.cell_of)
-        for j in js.tolist():
-            c = int(self.cell_of[j])
-            self.moves[c] += 1
-            if self.moves[c] >= max(self.count[c], 8):
-                remeasure(c, w, ctx32, ctx16, half, self.centres, self.radii, self.head, self.nxt, self.count)
-                self.moves[c] = 0
+        moved(js, w, ctx32, ctx16, half, self.centres, self.radii, self.head, self.nxt, self.count,
+              self.moves, self.cell_of)  # fmt: skip
 
     def _unlink(self, j: int) -> None:
         c = int(self.cell_of[j])
