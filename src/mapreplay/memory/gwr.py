@@ -16,6 +16,7 @@ the few nodes whose position term alone does not already rule them out.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -40,7 +41,7 @@ from mapreplay.memory.base import (
 )
 from mapreplay.memory.edges import SlabGraph
 from mapreplay.memory.neighbours import NeighbourEdges
-from mapreplay.memory.search import CellIndex, brute_force, distances
+from mapreplay.memory.search import CellIndex, brute_force, distances, next_context
 
 Sampling = Literal["uniform-node", "edge-count"]
 SAMPLING_MODES = ("uniform-node", "edge-count")
@@ -302,7 +303,7 @@ class GWRReplay:
         C = ch.context
         target = np.concatenate([x[None], C])  # (K+1, d): what w_j, c_{j,1..K} are measured against
         b, s, dist_b = self._bmus(target)  # line 5
-        activation = float(np.exp(-dist_b))  # a_b = exp(-dist)
+        activation = math.exp(-dist_b)  # a_b = exp(-dist)
         h_b = float(self._h[b])
         habituated = h_b < self.h_T if self.params["strict_habituation"] else h_b <= self.h_T
         done = link[2] if link is not None else 0.0
@@ -380,9 +381,8 @@ class GWRReplay:
         C_1 = beta * c_{b,1} + (1 - beta) * w_b;  C_k = beta * c_{b,k} + (1 - beta) * c_{b,k-1}."""
         if self.K == 0:
             return
-        beta = np.float32(self.params["beta"])
-        pb = np.concatenate([self._w[b][None], self._ctx[b]], dtype=np.float32)  # w_b, c_{b,1..K}
-        ch.context = beta * pb[1:] + (1 - beta) * pb[:-1]
+        ch.context = np.empty((self.K, self.state_dim), np.float32)
+        next_context(*self._nodes(), b, np.float32(self.params["beta"]), ch.context)
 
     # =========================================================================================
     # best-matching units

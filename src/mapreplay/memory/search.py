@@ -225,6 +225,18 @@ def link(j, c, w, ctx32, ctx16, half, centres, radii, head, nxt, count, cell_of)
 
 
 @numba.njit(cache=True)
+def next_context(w, ctx32, ctx16, half, b, beta, out):
+    """Gamma-GWR's global context for the next input, in float32 as numpy would compute it:
+    ``C_1 = beta c_{b,1} + (1 - beta) w_b``, ``C_k = beta c_{b,k} + (1 - beta) c_{b,k-1}``."""
+    K, d = out.shape
+    one_minus = np.float32(1.0) - beta
+    for k in range(K):
+        for i in range(d):
+            prev = np.float32(_block(w, ctx32, ctx16, half, b, k, i))
+            out[k, i] = beta * np.float32(_block(w, ctx32, ctx16, half, b, k + 1, i)) + one_minus * prev
+
+
+@numba.njit(cache=True)
 def _pair_dist(w, ctx32, ctx16, half, alpha, a, b):
     K1, d = alpha.shape[0], w.shape[1]
     total = 0.0
