@@ -103,6 +103,15 @@ class FIFOReplay:
     def __len__(self) -> int:
         return self.size
 
+    @classmethod
+    def rows_for_bytes(cls, state_dim: int, action_dim: int, nbytes: int) -> int:
+        """The capacity whose buffer, holding that many rows, has an ``nbytes`` as close as
+        possible to ``nbytes`` without exceeding it (``capacity = "match-bytes:..."`` in a
+        sweep). The compact layout's side table grows with the episode ends it meets, so
+        no byte count gives its rows exactly: this is the plain layout's (``compact=False``)."""
+        return Rows.rows_for_bytes(check_dim("state_dim", state_dim), check_dim("action_dim", action_dim),
+                                   nbytes)  # fmt: skip
+
     @property
     def nbytes(self) -> int:
         """Bytes held by the buffer's arrays (allocated rows, used or not)."""

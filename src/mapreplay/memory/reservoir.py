@@ -70,6 +70,14 @@ class ReservoirReplay:
     def __len__(self) -> int:
         return min(self.seen, self.capacity)
 
+    @classmethod
+    def rows_for_bytes(cls, state_dim: int, action_dim: int, nbytes: int) -> int:
+        """The capacity whose buffer, holding that many rows, has an ``nbytes`` as close as
+        possible to ``nbytes`` without exceeding it (``capacity = "match-bytes:..."`` in a
+        sweep)."""
+        return Rows.rows_for_bytes(check_dim("state_dim", state_dim), check_dim("action_dim", action_dim),
+                                   nbytes)  # fmt: skip
+
     @property
     def nbytes(self) -> int:
         """Bytes held by the memory's arrays (allocated rows, used or not)."""
