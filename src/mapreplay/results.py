@@ -140,17 +140,17 @@ def setting_of(config: dict[str, Any], meta: dict[str, Any] | None = None) -> Se
     memory = str(config.get("memory", "gwr"))
     if memory == "fifo":
         capacity = int(config.get("capacity", 1_000_000))
+        match = meta.get("match")
+        if isinstance(match, dict) and match.get("label"):  # even one that never fills
+            return Setting("fifo", f"FIFO ≡ {_matched(match)}", math.nan)
         if capacity >= int(config.get("max_timesteps", 0)):
             return Setting(BASELINE, BASELINE)
-        match = meta.get("match")
-        if isinstance(match, dict) and match.get("label"):
-            return Setting("fifo", f"FIFO ≡ {match['label']}", math.nan)
         return Setting("fifo", f"FIFO {capacity}", float(capacity))
     if memory == "reservoir":
         capacity = int(config.get("capacity", 1_000_000))
         match = meta.get("match")
         if isinstance(match, dict) and match.get("label"):
-            return Setting("reservoir", f"reservoir ≡ {match['label']}", math.nan)
+            return Setting("reservoir", f"reservoir ≡ {_matched(match)}", math.nan)
         return Setting("reservoir", f"reservoir {capacity}", float(capacity))
     a_t = _num(config.get("activation_threshold"))
     h_t = _num(config.get("habituation_threshold"))
@@ -160,6 +160,12 @@ def setting_of(config: dict[str, Any], meta: dict[str, Any] | None = None) -> Se
     if a_t >= 1 and h_t < 1:
         return Setting("h_T", f"h_T = {_fmt(h_t)}", h_t)
     return Setting("gwr", f"a_T = {_fmt(a_t)}, h_T = {_fmt(h_t)}", a_t)
+
+
+def _matched(match: dict[str, Any]) -> str:
+    """What a matched buffer matches: ``a_T = 0.92`` (its node count) or ``bytes of a_T = 0.92``
+    (``capacity = "match-bytes:..."``, whose sweep.json records the bytes)."""
+    return f"bytes of {match['label']}" if "bytes" in match else str(match["label"])
 
 
 # Settings that say how a run is executed or named, not what it computes: runs that differ only in

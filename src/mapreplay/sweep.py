@@ -33,6 +33,11 @@ to ``"fifo"``) the final memory size of ``<setting>`` in the same sweep and envi
 over that setting's seeds and rounded; ``"match:<setting>:per-seed"`` uses the size reached by the
 same seed. Such settings run in a second phase, once what they match has finished.
 
+Byte-matched FIFO or reservoir: ``capacity = "match-bytes:<setting>"`` (``memory`` "fifo", the
+default, or "reservoir") gives each seed the largest capacity whose full buffer holds no more
+bytes than the final ``memory_bytes`` of the same seed's run of ``<setting>``
+(:meth:`mapreplay.memory.FIFOReplay.rows_for_bytes`, exact for the buffer's layout).
+
 Ray: one CPU and one torch thread per trial. Locally ``ray.init(num_cpus=N)`` starts a Ray of its
 own, with a short temp dir of its own (``/tmp/mr-ray-<hash>``: Ray's sockets live there and their
 paths may not exceed 107 characters), so a sweep never joins or disturbs another Ray on the
@@ -78,6 +83,7 @@ from mapreplay.results import (
 DEFAULT_RUNNER = "mapreplay.sweep:run_train"
 DEFAULT_STORAGE = "sweeps"
 MATCH_PREFIX = "match:"
+MATCH_BYTES_PREFIX = "match-bytes:"
 PER_SEED = "per-seed"
 # settings the sweep decides: where each run goes, how it runs
 SWEEP_OWNED = ("seed", "runs_dir", "run_name")
@@ -87,6 +93,10 @@ _NAME = re.compile(r"^[A-Za-z0-9._-]+$")
 # Ray's socket paths: {temp}/session_YYYY-MM-DD_HH-MM-SS_ffffff_PID/sockets/plasma_store must
 # stay under 107 characters (AF_UNIX)
 MAX_RAY_TEMP_LEN = 40
+
+
+# the memories a matched capacity may size: by node count (False) or by bytes (True)
+MATCHED_MEMORIES = {False: ("fifo",), True: ("fifo", "reservoir")}
 
 
 class SweepError(ValueError):
@@ -99,10 +109,12 @@ class SweepError(ValueError):
 
 @dataclass(frozen=True)
 class Match:
-    """A capacity to be read from the final memory sizes of ``setting``."""
+    """A capacity to be read from the final memory sizes of ``setting`` (``bytes``: from its
+    final bytes, always per seed)."""
 
     setting: str
     per_seed: bool = False
+    bytes: bool = False
 
 
 @dataclass
@@ -115,6 +127,7 @@ class Trial:
     config: dict[str, Any]
     run_dir: Path
     match: Match | None = None
+    matched_bytes: int | None = None  # a byte-matched trial's budget, once resolved
 
     @property
     def id(self) -> str:
@@ -164,6 +177,13 @@ def _seeds(value: Any, where: str) -> list[int]:
 
 
 def _parse_match(value: Any, where: str) -> Match | None:
+    if isinstance(value, str) and value.startswith(MATCH_BYTES_PREFIX):
+        name = value[len(MATCH_BYTES_PREFIX) :]
+        if not _NAME.match(name):
+            raise SweepError(
+                f"{where}: capacity = {value!r}; expected 'match-bytes:<setting>' (always per seed)"
+            )
+        return Match(name, per_seed=True, bytes=True)
     if not (isinstance(value, str) and value.startswith(MATCH_PREFIX)):
         return None
     rest = value[len(MATCH_PREFIX) :]
@@ -233,8 +253,12 @@ def build_sweep(
         match = _parse_match(merged.get("capacity"), f"{where}: {what}")
         if match is not None:
             merged.setdefault("memory", "fifo")
-            if merged["memory"] != "fifo":
-                raise SweepError(f"{where}: {what}: a matched capacity is for memory = 'fifo'")
+            allowed = MATCHED_MEMORIES[match.bytes]
+            if merged["memory"] not in allowed:
+                raise SweepError(
+                    f"{where}: {what}: capacity = {merged['capacity']!r} is for memory = "
+                    f"{' or '.join(repr(m) for m in allowed)}; got {merged['memory']!r}"
+                )
             merged["capacity"] = fields["capacity"]  # a placeholder until it is resolved
         envs = merged.pop("env", fields["env"])
         for env in envs if isinstance(envs, list) else [envs]:
@@ -273,6 +297,25 @@ def final_memory_size(run_dir: Path) -> int:
     return int(rows[-1]["memory_size"])
 
 
+def final_memory_bytes(run_dir: Path) -> int:
+    rows = load_run(run_dir).rows
+    return int(rows[-1]["memory_bytes"])
+
+
+def bytes_capacity(memory: str, env: str, nbytes: int) -> int:
+    """The capacity of a ``memory`` ("fifo" or "reservoir") of ``env``'s shapes that holds as many
+    bytes as it can, full, without passing ``nbytes``."""
+    from mapreplay.config import env_spaces
+    from mapreplay.memory import FIFOReplay, ReservoirReplay
+
+    cls = {"fifo": FIFOReplay, "reservoir": ReservoirReplay}[memory]
+    try:
+        state_dim, action_dim = env_spaces(env)
+        return cls.rows_for_bytes(state_dim, action_dim, nbytes)
+    except ValueError as exc:
+        raise SweepError(f"match-bytes for {env}: {exc}") from exc
+
+
 def resolve_matches(sweep: Sweep) -> tuple[list[Trial], list[tuple[Trial, str]]]:
     """Give each matched trial its capacity from the finished runs it matches. Returns the
     resolved trials and, for the others, why not yet."""
@@ -292,10 +335,27 @@ def resolve_matches(sweep: Sweep) -> tuple[list[Trial], list[tuple[Trial, str]]]
         if unfinished:
             waiting.append((t, f"waits for {', '.join(unfinished)}"))
             continue
-        sizes = [final_memory_size(u.run_dir) for u in sources]
-        t.config["capacity"] = max(1, int(round(sum(sizes) / len(sizes))))
+        if t.match.bytes:
+            t.matched_bytes = final_memory_bytes(sources[0].run_dir)
+            t.config["capacity"] = bytes_capacity(t.config["memory"], t.env, t.matched_bytes)
+        else:
+            sizes = [final_memory_size(u.run_dir) for u in sources]
+            t.config["capacity"] = max(1, int(round(sum(sizes) / len(sizes))))
         ready.append(t)
     return ready, waiting
+
+
+def capacity_note(t: Trial) -> str:
+    """How a matched trial is sized, for the sweep's log: the capacity, the byte budget, and a
+    warning when the buffer can hold every step of the run (then it never drops a transition: the
+    same run as an unbounded buffer's)."""
+    cap = t.config["capacity"]
+    note = f" capacity {cap}"
+    if t.matched_bytes is not None:
+        note += f" (from {t.matched_bytes} bytes)"
+    if cap >= t.config["max_timesteps"]:
+        note += f"; holds all {t.config['max_timesteps']} steps: an unbounded buffer's run"
+    return note
 
 
 def trial_meta(sweep: Sweep, t: Trial) -> dict[str, Any]:
@@ -308,6 +368,8 @@ def trial_meta(sweep: Sweep, t: Trial) -> dict[str, Any]:
             "per_seed": t.match.per_seed,
             "capacity": t.config["capacity"],
         }
+        if t.match.bytes:
+            meta["match"]["bytes"] = t.matched_bytes
     return meta
 
 
@@ -662,7 +724,7 @@ def run_sweep(
             ]
             for t in todo:
                 state = _resume_note(t.run_dir)
-                cap = f" capacity {t.config['capacity']}" if t.match else ""
+                cap = capacity_note(t) if t.match else ""
                 log(f"  phase {phase}: {t.id} ({state}){cap}")
             if dry_run or not todo:
                 continue
