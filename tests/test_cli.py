@@ -26,7 +26,8 @@ def mapreplay(*args, **kw) -> subprocess.CompletedProcess:
 
 
 def results(run_dir):
-    return [[row[c] for c in RESULT_COLUMNS] for row in read_metrics(run_dir)]
+    # "nan" for NaN (batch_diversity before the memory holds a transition), which equals itself
+    return [["nan" if row[c] != row[c] else row[c] for c in RESULT_COLUMNS] for row in read_metrics(run_dir)]
 
 
 @pytest.mark.parametrize("memory", ["gwr", "fifo"])

@@ -31,7 +31,8 @@ def small(tmp, memory, **kw) -> TrainConfig:
 
 
 def results(run_dir, columns=RESULT_COLUMNS):
-    return [[row[c] for c in columns] for row in read_metrics(run_dir)]
+    # "nan" for NaN (batch_diversity before the memory holds a transition), which equals itself
+    return [["nan" if row[c] != row[c] else row[c] for c in columns] for row in read_metrics(run_dir)]
 
 
 @pytest.fixture(scope="module")

@@ -203,9 +203,11 @@ def _compare(args: list[str]) -> int:
         raise UsageError("compare runs both memories; leave out --memory")
     if any(a == "--run-name" or a.startswith("--run-name=") for a in args):
         raise UsageError("compare names its two run folders itself; leave out --run-name")
+    from mapreplay.results import env_slug
+
     cfg = parse_train_args(args, prog="mapreplay compare")
     stamp = int(time.time())
-    names = {m: f"{cfg.env}__{m}__{cfg.seed}__{stamp}" for m in ("gwr", "fifo")}
+    names = {m: f"{env_slug(cfg.env)}__{m}__{cfg.seed}__{stamp}" for m in ("gwr", "fifo")}
     dirs = {m: Path(cfg.runs_dir) / n for m, n in names.items()}
     flags = [a for a in args if a not in ("--progress", "--no-progress")]
     procs = {}

@@ -54,6 +54,8 @@ class TrainConfig:
     """Evaluate at step 0 and every this many steps (and at the end)."""
     eval_episodes: int = 6
     """Noise-free episodes per evaluation, on an environment seeded seed + 100."""
+    switch_at: int | None = None
+    """Task-switching envs (mapreplay/...Switch-v0): steps of task A before B (default: the env's)."""
 
     # --- DDPG (Table 1) ------------------------------------------------------------------
     agent: str = "ddpg"
@@ -151,6 +153,7 @@ class TrainConfig:
         _nonneg_int("checkpoint_every", self.checkpoint_every)
         _positive_int("torch_threads", self.torch_threads)
         _positive_int("capacity", self.capacity)
+        _check_switch_at(self.env, self.switch_at)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer; got {self.seed!r}")
         if self.memory not in MEMORIES:
@@ -194,6 +197,19 @@ def _in_range(name: str, value: Any, low: float, high: float, low_open: bool = F
         lo = "(" if low_open else "["
         hi = "inf)" if high == math.inf else f"{high:g}]"
         raise ValueError(f"{name} must be in {lo}{low:g}, {hi}; got {value!r}")
+
+
+def _check_switch_at(env: str, switch_at: Any) -> None:
+    if switch_at is None:
+        return
+    _nonneg_int("switch_at", switch_at)
+    from mapreplay.envs import SWITCHING_ENVS
+
+    if env not in SWITCHING_ENVS:
+        raise ValueError(
+            f"switch_at is for the task-switching environments ({', '.join(SWITCHING_ENVS)}); "
+            f"{env!r} is not one"
+        )
 
 
 def _check_gwr(cfg: TrainConfig) -> None:

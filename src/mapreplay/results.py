@@ -58,7 +58,13 @@ def run_config(data: dict[str, Any]) -> dict[str, Any]:
 
 # Settings added after runs were recorded without them, with the value the code that wrote those
 # runs used: an old run is the same setting as a new one that names that value.
-WRITTEN_BEFORE = {"context_dtype": "float32"}
+WRITTEN_BEFORE = {"context_dtype": "float32", "switch_at": None}
+
+
+def env_slug(env: str) -> str:
+    """An environment id as part of a folder name: ``mapreplay/ReacherSwitch-v0`` becomes
+    ``mapreplay-ReacherSwitch-v0`` (a namespace's ``/``, a module's ``:``, are not folder names)."""
+    return env.replace("/", "-").replace(":", "-")
 
 
 def last_timestep(run_dir: Path) -> int | None:

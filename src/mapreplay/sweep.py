@@ -71,6 +71,7 @@ from mapreplay.results import (
     GWR_ONLY,
     STATE_FILE,
     SWEEP_META_FILE,
+    env_slug,
     is_complete,
     last_timestep,
     load_run,
@@ -266,7 +267,7 @@ def build_sweep(
                 cfg = {**fields, **merged, "env": env, "seed": seed, "progress": False,
                        "torch_threads": 1}  # fmt: skip
                 memory = cfg["memory"]
-                run_name = f"{env}__{memory}__{seed}"
+                run_name = f"{env_slug(env)}__{memory}__{seed}"
                 cfg["runs_dir"] = str(results / sname)
                 cfg["run_name"] = run_name
                 run_dir = results / sname / run_name

@@ -7,11 +7,17 @@ The run folder ``{runs_dir}/{env}__{memory}__{seed}__{time}/`` holds
 - ``metrics.csv``   one row per evaluation (step 0, every ``eval_freq`` steps, the last step):
   ``timestep, eval_return_mean, eval_return_std, memory_size, memory_bytes, wall_s, steps_per_s``
   then the time split ``env_s, act_s, update_s, mem_add_s, mem_sample_s, eval_s`` (cumulative
-  seconds); the wall-clock columns are the only ones that differ between two runs of one seed;
+  seconds), then ``batch_diversity`` (:mod:`mapreplay.diversity`; NaN while the memory holds
+  no transition); on a task-switching environment (:mod:`mapreplay.envs`) also
+  ``eval_return_task_a, eval_return_task_b``, each task evaluated on an environment of its own
+  with its task fixed, ``eval_return_mean`` and ``_std`` being the training environment's current
+  task's; the wall-clock columns are the only ones that differ between two runs of one seed;
 - ``state.json``    ``running`` / ``interrupted`` / ``finished``, and the current checkpoint;
 - ``checkpoint-NNNNNNNNN/`` the latest checkpoint (agent + optimisers + torch RNG, the memory
   in its own file format, the loop's position, RNG states and the current episode);
 - at the end ``agent.pt`` (networks and optimisers), ``memory.npz`` and ``summary.json``;
+- on a task-switching environment, ``memory_at_switch.npz``: the memory at the first evaluation
+  of task B (what it kept of task A, for ``mapreplay show``);
 - ``.lock``         held while a process trains the folder (:mod:`mapreplay.runlock`): a second
   process on the same folder stops with :class:`~mapreplay.runlock.RunLockedError`.
 
@@ -44,6 +50,9 @@ from typing import Any
 import numpy as np
 
 from mapreplay.config import NON_RESULT_KEYS, TrainConfig, check_spaces, make_memory
+from mapreplay.diversity import batch_diversity
+from mapreplay.envs.switching import TASKS, current_task, is_task_switching, restore_steps
+from mapreplay.results import env_slug
 from mapreplay.runlock import LOCK_FILE, RunLockedError, run_lock
 from mapreplay.threads import limit_threads
 
@@ -57,7 +66,10 @@ METRIC_COLUMNS = (
     "steps_per_s",
 )
 TIME_KEYS = ("env_s", "act_s", "update_s", "mem_add_s", "mem_sample_s", "eval_s")
-CSV_COLUMNS = METRIC_COLUMNS + TIME_KEYS
+DIVERSITY_COLUMN = "batch_diversity"
+CSV_COLUMNS = METRIC_COLUMNS + TIME_KEYS + (DIVERSITY_COLUMN,)
+# after CSV_COLUMNS, on a task-switching environment only
+TASK_COLUMNS = tuple(f"eval_return_task_{task}" for task in TASKS)
 # columns that measure this machine's speed, not the run's result (left out of comparisons)
 WALL_CLOCK_COLUMNS = ("wall_s", "steps_per_s") + TIME_KEYS
 
@@ -65,6 +77,7 @@ STATE_FILE = "state.json"
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
 SUMMARY_FILE = "summary.json"
+SWITCH_MEMORY_FILE = "memory_at_switch.npz"
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -166,7 +179,7 @@ def _new_run_dir(cfg: TrainConfig, run_dir: str | os.PathLike[str] | None) -> Pa
         path = Path(run_dir)
         path.mkdir(parents=True, exist_ok=True)
         return path
-    name = cfg.run_name or f"{cfg.env}__{cfg.memory}__{cfg.seed}__{int(time.time())}"
+    name = cfg.run_name or f"{env_slug(cfg.env)}__{cfg.memory}__{cfg.seed}__{int(time.time())}"
     base = Path(cfg.runs_dir)
     base.mkdir(parents=True, exist_ok=True)
     for i in range(1000):  # two runs started in the same second: -1, -2, ...
@@ -277,8 +290,12 @@ class _Run:
         limit_threads(cfg.torch_threads)  # torch and numpy's BLAS (the GWR-R search) alike
         torch.manual_seed(cfg.seed)
         np.random.seed(cfg.seed)  # noqa: NPY002 (for library code that still draws from it)
-        self.env = gym.make(cfg.env)
-        self.eval_env = gym.make(cfg.env)
+        self.env = gym.make(cfg.env, **({} if cfg.switch_at is None else {"switch_at": cfg.switch_at}))
+        # a task-switching env is evaluated on each task, on envs whose task is fixed (one that
+        # counted its own steps would switch by itself)
+        self.task_envs = {t: gym.make(cfg.env, task=t) for t in TASKS} if is_task_switching(self.env) else {}
+        self.eval_env = self.task_envs["a"] if self.task_envs else gym.make(cfg.env)
+        self.columns = self._metrics_columns()
         self.state_dim, self.action_dim = check_spaces(
             cfg.env, self.env.observation_space, self.env.action_space
         )
@@ -315,7 +332,7 @@ class _Run:
             "torch_threads": cfg.torch_threads,
             "started": datetime.now(UTC).isoformat(timespec="seconds"),
             "command": sys.argv,
-            "metrics_columns": list(CSV_COLUMNS),
+            "metrics_columns": list(self.columns),
             "wall_clock_columns": list(WALL_CLOCK_COLUMNS),
         }
         _write_json(self.run_dir / CONFIG_FILE, config)
@@ -350,6 +367,9 @@ class _Run:
         finally:
             self.env.close()
             self.eval_env.close()
+            for env in self.task_envs.values():
+                if env is not self.eval_env:
+                    env.close()
         return self.run_dir
 
     def _loop(self) -> None:
@@ -436,23 +456,47 @@ class _Run:
 
     # --------------------------------------------------------------------------- evaluation
 
-    def _evaluate(self) -> None:
-        """``eval_episodes`` noise-free episodes on the evaluation environment, reseeded with
-        ``seed + 100`` every time (as Fujimoto's eval_policy makes a fresh one), so every
-        evaluation sees the same start states."""
-        cfg, env = self.cfg, self.eval_env
+    def _metrics_columns(self) -> tuple[str, ...]:
+        """This run's ``metrics.csv`` columns: :data:`CSV_COLUMNS`, then :data:`TASK_COLUMNS` on
+        a task-switching environment. A resumed run keeps the columns its ``config.json``
+        recorded (one started before a column existed goes on without it)."""
+        if self.resume and (self.run_dir / CONFIG_FILE).is_file():
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                saved = json.loads((self.run_dir / CONFIG_FILE).read_text()).get("metrics_columns")
+                if isinstance(saved, list) and saved:
+                    return tuple(saved)
+        return CSV_COLUMNS + (TASK_COLUMNS if self.task_envs else ())
+
+    def _episodes(self, env: Any) -> list[float]:
+        """``eval_episodes`` noise-free episodes on ``env``, reseeded with ``seed + 100`` every
+        time (as Fujimoto's eval_policy makes a fresh one), so every evaluation sees the same
+        start states. Their returns."""
+        cfg = self.cfg
         returns = []
+        for ep in range(cfg.eval_episodes):
+            state, _ = env.reset(seed=cfg.seed + 100 if ep == 0 else None)
+            total, done = 0.0, False
+            while not done:
+                action = np.clip(self.agent.select_action(state), self.low, self.high)
+                action = action.astype(self.act_dtype)
+                state, reward, terminated, truncated, _ = env.step(action)
+                total += float(reward)
+                done = terminated or truncated
+            returns.append(total)
+        return returns
+
+    def _evaluate(self) -> None:
+        """Evaluate the policy (:meth:`_episodes`): on the evaluation environment, or on each
+        task's, the current task's returns giving ``eval_return_mean`` and ``_std``; and
+        measure the memory's batch diversity."""
+        cfg = self.cfg
+        task = current_task(self.env)
         with self.timer("eval_s"):
-            for ep in range(cfg.eval_episodes):
-                state, _ = env.reset(seed=cfg.seed + 100 if ep == 0 else None)
-                total, done = 0.0, False
-                while not done:
-                    action = np.clip(self.agent.select_action(state), self.low, self.high)
-                    action = action.astype(self.act_dtype)
-                    state, reward, terminated, truncated, _ = env.step(action)
-                    total += float(reward)
-                    done = terminated or truncated
-                returns.append(total)
+            per_task = {t: self._episodes(env) for t, env in self.task_envs.items()}
+            returns = per_task[task] if per_task else self._episodes(self.eval_env)
+            diversity = math.nan
+            if DIVERSITY_COLUMN in self.columns:
+                diversity = batch_diversity(self.memory, cfg.batch_size)
         mean = float(np.mean(returns)) if returns else math.nan
         std = float(np.std(returns)) if returns else math.nan
         wall = self.wall()
@@ -468,19 +512,26 @@ class _Run:
             "wall_s": round(wall, 3),
             "steps_per_s": round(rate, 2),
         } | {k: round(v, 3) for k, v in self.timer.totals.items()}
+        row[DIVERSITY_COLUMN] = diversity
+        for t, rets in per_task.items():
+            row[f"eval_return_task_{t}"] = float(np.mean(rets)) if rets else math.nan
+        if task is not None:
+            row["task"] = task  # not a column: what the next evaluation compares with
+            if task == "b" and self.rows and self.rows[-1].get("task") == "a":
+                self.memory.save(self.run_dir / SWITCH_MEMORY_FILE)  # the first evaluation of B
         self.rows.append(row)
         self.last_eval = mean
         with open(self.run_dir / METRICS_FILE, "a", newline="") as fh:
-            csv.writer(fh).writerow([_fmt(row[c]) for c in CSV_COLUMNS])
+            csv.writer(fh).writerow([_fmt(row[c]) for c in self.columns])
 
     def _write_metrics(self) -> None:
         path = self.run_dir / METRICS_FILE
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "w", newline="") as fh:
             writer = csv.writer(fh)
-            writer.writerow(CSV_COLUMNS)
+            writer.writerow(self.columns)
             for row in self.rows:
-                writer.writerow([_fmt(row[c]) for c in CSV_COLUMNS])
+                writer.writerow([_fmt(row[c]) for c in self.columns])
         os.replace(tmp, path)
 
     # --------------------------------------------------------------------------- checkpoints
@@ -562,7 +613,9 @@ class _Run:
         torch.set_rng_state(saved["torch_rng"])
         self.memory = type(self.memory).load(path / "memory.npz")
 
-        # the training environment: the episode's reset, then its actions again
+        # the training environment: the episode's reset, then its actions again (a task-switching
+        # one first gets back the steps it had taken when the episode began, which decide its task)
+        restore_steps(self.env, int(loop["timestep"]) - int(loop["episode_timesteps"]))
         start = loop["episode_start"]
         if "seed" in start:
             obs, _ = self.env.reset(seed=start["seed"])
@@ -640,7 +693,9 @@ def _json_default(obj: Any) -> Any:
 
 __all__ = [
     "CSV_COLUMNS",
+    "DIVERSITY_COLUMN",
     "METRIC_COLUMNS",
+    "TASK_COLUMNS",
     "WALL_CLOCK_COLUMNS",
     "TrainConfig",
     "TrainingInterrupted",
