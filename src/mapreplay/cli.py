@@ -1,4 +1,4 @@
-"""The ``mapreplay`` command: ``train | compare | demo | bench | sweep | plot | inspect``.
+"""The ``mapreplay`` command: ``train | compare | demo | bench | sweep | plot | inspect | show``.
 
 Bad arguments end with one line on stderr, ``mapreplay: error: ...``, and exit code 2."""
 
@@ -29,6 +29,8 @@ commands:
   sweep    run a grid of runs (mapreplay sweep --help)
   plot     the paper's figures and tables from run folders (mapreplay plot --help)
   inspect  what a memory file or a run folder's memory holds: kind, parameters, sizes, bytes by part
+  show     draw a memory file or a run folder's memory to a PNG: the map's nodes and temporal edges,
+           or a buffer's states (mapreplay show RUN_DIR --out map.png [--dims I J])
 """
 
 EXIT_USAGE = 2
@@ -53,6 +55,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "sweep": _sweep,
         "plot": _plot,
         "inspect": _inspect,
+        "show": _show,
     }
     if cmd not in commands:
         return _error(f"unknown command {cmd!r}; choose one of {', '.join(commands)}")
@@ -318,6 +321,31 @@ def _inspect(args: list[str]) -> int:
         print(describe(ns.path))
     except (FileNotFoundError, MemoryFileError) as exc:
         raise UsageError(str(exc)) from None
+    return 0
+
+
+def _show(args: list[str]) -> int:
+    """Draw a memory file (.npz) or a run folder's memory: a map's nodes (sized by visits) and
+    temporal edges (arrows coloured by reward), or a FIFO's or reservoir's states, in 2-D."""
+    import argparse
+
+    from mapreplay.show import HEIGHT, MAX_EDGES, WIDTH, draw
+
+    p = argparse.ArgumentParser(prog="mapreplay show", description=_show.__doc__)
+    p.add_argument("path", help="a memory .npz, or a run folder (its memory.npz or newest checkpoint's)")
+    p.add_argument("--out", required=True, help="the PNG to write")
+    p.add_argument("--dims", nargs=2, type=int, metavar=("I", "J"), default=None,
+                   help="plot state coordinates I and J (e.g. 4 5: Reacher's target) instead of PCA")
+    p.add_argument("--size", nargs=2, type=int, metavar=("W", "H"), default=(WIDTH, HEIGHT),
+                   help=f"image size in pixels (default {WIDTH} {HEIGHT})")
+    p.add_argument("--max-edges", type=int, default=MAX_EDGES,
+                   help=f"temporal edges drawn at most, the most visited (default {MAX_EDGES})")
+    ns = _parse(p, args)
+    try:
+        out = draw(ns.path, ns.out, ns.dims, *ns.size, max_edges=ns.max_edges)
+    except (FileNotFoundError, ValueError) as exc:  # MemoryFileError is a ValueError
+        raise UsageError(str(exc).splitlines()[0]) from None
+    print(f"wrote {out}")
     return 0
 
 
