@@ -47,11 +47,12 @@ def make_run(
     meta: dict[str, Any] | None = None,
     finished: bool | None = None,
     flat: bool = False,
+    columns: dict[str, Sequence[float]] | None = None,
     **config: Any,
 ) -> Path:
     """A run folder at ``run_dir`` as ``train`` writes it (``flat``: a ``config.json`` without the
     ``"config"`` level and no ``state.json``), whose ``metrics.csv`` has one row per entry of
-    ``returns`` (``sizes``: the memory size column)."""
+    ``returns`` (``sizes``: the memory size column; ``columns``: more columns, after those)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     cfg = {**CONFIG_DEFAULTS, **config}
     versions = cfg.pop("versions")
@@ -62,9 +63,11 @@ def make_run(
         timesteps = [i * step for i in range(len(returns))]
     with open(run_dir / "metrics.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(METRIC_COLUMNS)
-        for t, r, m, s in zip(timesteps, returns, sizes, wall_s, strict=True):
-            w.writerow([t, r, 1.0, m, m * bytes_per_item, s, t / s if s else 0.0])
+        extra = columns or {}
+        w.writerow(METRIC_COLUMNS + list(extra))
+        for i, (t, r, m, s) in enumerate(zip(timesteps, returns, sizes, wall_s, strict=True)):
+            w.writerow([t, r, 1.0, m, m * bytes_per_item, s, t / s if s else 0.0]
+                       + [values[i] for values in extra.values()])  # fmt: skip
     if finished is None:  # as train writes it: finished once the last step is logged
         finished = timesteps[-1] >= cfg["max_timesteps"]
     if not flat:

@@ -14,6 +14,9 @@ runs), groups them by environment and setting (:func:`mapreplay.results.setting_
 - ``report.md``: mean total runtime per setting and its ratio to the baseline (Tables 2–4) and a
   table per environment: final memory (nodes and bytes, % of baseline), mean and final return,
   runtime ratio.
+- when runs logged them: ``fig5_forgetting`` and Table 5 from a task-switching environment's
+  task columns (:mod:`mapreplay.plots_forgetting`), ``fig_batch_diversity`` from the
+  ``batch_diversity`` column (:mod:`mapreplay.plots_diversity`).
 
 Standard deviations are over seeds, population form (``ddof=0``, as ``numpy.std``).
 """
@@ -456,9 +459,15 @@ def make_report(results_dir: str | Path, out: str | Path | None = None) -> list[
         fig = _curve_figure(curves, {BASELINE, "h_T"}, "Habituation threshold trials (a_T = 1)")
         figures += _save(fig, out_dir, "fig3_habituation")
     figures += _save(_tradeoff_figure(summary), out_dir, "fig4_tradeoff")
-    written += figures
+    from mapreplay import plots_diversity, plots_forgetting  # drawn when runs logged their columns
 
-    (out_dir / "report.md").write_text(report_markdown(summary, table, root, figures))
+    task_figures, task_files, forgetting_md = plots_forgetting.write(runs, table, root, out_dir)
+    diversity_figures, diversity_files = plots_diversity.write(runs, table, root, out_dir)
+    figures += task_figures + diversity_figures
+    written += task_files + diversity_files + figures
+
+    text = report_markdown(summary, table, root, figures)
+    (out_dir / "report.md").write_text(text + ("\n" + forgetting_md if forgetting_md else ""))
     written.append("report.md")
     return [out_dir / w for w in written]
 
