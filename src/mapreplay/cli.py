@@ -342,7 +342,7 @@ def _show(args: list[str]) -> int:
                    help=f"temporal edges drawn at most, the most visited (default {MAX_EDGES})")
     ns = _parse(p, args)
     try:
-        out = draw(ns.path, ns.out, ns.dims, *ns.size, max_edges=ns.max_edges)
+        out = draw(ns.path, ns.out, ns.dims, width=ns.size[0], height=ns.size[1], max_edges=ns.max_edges)
     except (FileNotFoundError, ValueError) as exc:  # MemoryFileError is a ValueError
         raise UsageError(str(exc).splitlines()[0]) from None
     print(f"wrote {out}")

@@ -309,7 +309,7 @@ def bytes_capacity(memory: str, env: str, nbytes: int) -> int:
     from mapreplay.config import env_spaces
     from mapreplay.memory import FIFOReplay, ReservoirReplay
 
-    cls = {"fifo": FIFOReplay, "reservoir": ReservoirReplay}[memory]
+    cls: Any = {"fifo": FIFOReplay, "reservoir": ReservoirReplay}[memory]
     try:
         state_dim, action_dim = env_spaces(env)
         return cls.rows_for_bytes(state_dim, action_dim, nbytes)

@@ -290,7 +290,10 @@ class _Run:
         limit_threads(cfg.torch_threads)  # torch and numpy's BLAS (the GWR-R search) alike
         torch.manual_seed(cfg.seed)
         np.random.seed(cfg.seed)  # noqa: NPY002 (for library code that still draws from it)
-        self.env = gym.make(cfg.env, **({} if cfg.switch_at is None else {"switch_at": cfg.switch_at}))
+        if cfg.switch_at is None:
+            self.env = gym.make(cfg.env)
+        else:  # a task-switching env (TrainConfig.validate checked)
+            self.env = gym.make(cfg.env, switch_at=cfg.switch_at)
         # a task-switching env is evaluated on each task, on envs whose task is fixed (one that
         # counted its own steps would switch by itself)
         self.task_envs = {t: gym.make(cfg.env, task=t) for t in TASKS} if is_task_switching(self.env) else {}
@@ -493,7 +496,7 @@ class _Run:
         task = current_task(self.env)
         with self.timer("eval_s"):
             per_task = {t: self._episodes(env) for t, env in self.task_envs.items()}
-            returns = per_task[task] if per_task else self._episodes(self.eval_env)
+            returns = per_task[task] if per_task and task else self._episodes(self.eval_env)
             diversity = math.nan
             if DIVERSITY_COLUMN in self.columns:
                 diversity = batch_diversity(self.memory, cfg.batch_size)
@@ -503,7 +506,7 @@ class _Run:
         prev = self.rows[-1] if self.rows else None
         dt = wall - prev["wall_s"] if prev else 0.0
         rate = (self.t - prev["timestep"]) / dt if prev and dt > 0 else 0.0
-        row = {
+        row: dict[str, Any] = {
             "timestep": self.t,
             "eval_return_mean": mean,
             "eval_return_std": std,

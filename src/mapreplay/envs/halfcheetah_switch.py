@@ -32,7 +32,7 @@ class HalfCheetahDirSwitchEnv(TaskSwitching, HalfCheetahEnv):
         self._init_tasks(switch_at, task)
         HalfCheetahEnv.__init__(self, **kwargs)
         utils.EzPickle.__init__(self, switch_at=switch_at, task=task, **kwargs)
-        n = self.observation_space.shape[0] + 1
+        n = int(np.prod(self.observation_space.shape or (0,))) + 1
         self.observation_space = Box(low=-np.inf, high=np.inf, shape=(n,), dtype=np.float64)
 
     def step(self, action: Any) -> tuple[Any, ...]:
