@@ -42,6 +42,7 @@ from mapreplay.memory.base import (
 from mapreplay.memory.edges import SlabGraph
 from mapreplay.memory.neighbours import NeighbourEdges
 from mapreplay.memory.search import CellIndex, brute_force, distances, next_context
+from mapreplay.memory.variant import Variant, resolve_variant
 
 Sampling = Literal["uniform-node", "edge-count"]
 SAMPLING_MODES = ("uniform-node", "edge-count")
@@ -73,6 +74,8 @@ class GWRReplay:
 
     Every parameter of the paper's Table 1 is a keyword with its default. ``len()`` is the
     number of nodes (the paper's memory size), ``nbytes`` what the memory really holds.
+    ``variant="authors-code"`` behaves as the authors' published code where it departs from the
+    paper (:mod:`~mapreplay.memory.variant`); ``sampling`` left unset is then edge-count.
     """
 
     KIND = "mapreplay.GWRReplay"
@@ -95,9 +98,10 @@ class GWRReplay:
         eps_b: float = 0.1,
         eps_n: float = 0.001,
         remove_isolated_nodes: bool = False,
-        sampling: Sampling = "uniform-node",
+        sampling: Sampling | None = None,
         strict_habituation: bool = False,
         context_dtype: ContextDtype = "float32",
+        variant: Variant = "paper",
         seed: int | None = 0,
     ):
         self.state_dim = check_dim("state_dim", state_dim)
@@ -118,10 +122,14 @@ class GWRReplay:
             sampling=sampling,
             strict_habituation=strict_habituation,
             context_dtype=context_dtype,
+            variant=variant,
         )
         p = self.params
         self._ctx_dtype = np.dtype(p["context_dtype"])
         self.a_T, self.h_T = p["activation_threshold"], p["habituation_threshold"]
+        self._authors = p["variant"] == "authors-code"
+        # the authors' train.py's "reset row": (final state, action 0, reset state, reward 0, done 0)
+        self._reset_row = (np.zeros(self.action_dim, np.float32), 0.0, 0.0)
         self.K: int = p["context_depth"]
         # Gamma-GWR context weights: alpha_k = e^{-k} / sum_{i=0..K} e^{-i}
         e = np.exp(-np.arange(self.K + 1, dtype=np.float64))
@@ -161,7 +169,9 @@ class GWRReplay:
         ``done`` is *terminated*. When ``state`` is not this chain's previous ``next_state``,
         an episode has begun: ``state`` is input first with no temporal edge (Algorithm 1,
         line 17), so a truncated episode breaks the chain without a fake transition.
-        ``chain`` names the temporal stream (one per parallel environment).
+        ``chain`` names the temporal stream (one per parallel environment). With
+        ``variant="authors-code"`` that state is learned from the authors' "reset row" instead
+        (done 0; linked from the final state with action 0, reward 0 unless it terminated).
         """
         s = check_vector("state", state, self.state_dim)
         a = check_vector("action", action, self.action_dim)
@@ -177,15 +187,22 @@ class GWRReplay:
                     )
         ch = self._chain(chain)
         if ch.last is None or not np.array_equal(ch.last, s):
-            self._input(s, ch, None)  # Algorithm 1 line 17: an episode's first state, unlinked
+            # Algorithm 1 line 17: an episode's first state, unlinked. The authors' code learns it
+            # from its reset row instead: Eq. 1 with done 0, and linked from the final state with
+            # action 0, reward 0 unless that episode terminated (ch.prev is then -1)
+            self._input(s, ch, self._reset_row if self._authors else None)
         self._input(s2, ch, (a, r, d))
         ch.last = None if d else s2
+        if d and self._authors:
+            ch.prev = -1  # their code: no temporal edge leaves a terminal state
 
     def end_chain(self, chain: int = 0) -> None:
-        """End ``chain``'s episode (e.g. a time-limit truncation): its next input is unlinked."""
+        """End ``chain``'s episode (e.g. a time-limit truncation): its next input is unlinked
+        (``variant="authors-code"``: linked by the reset row unless the episode terminated)."""
         ch = self._chain(chain)
         ch.last = None
-        ch.prev = -1
+        if not self._authors:  # the authors' code links the next input with its reset row
+            ch.prev = -1
 
     def sample(self, batch_size: int) -> Batch:
         """Draw ``batch_size`` transitions ``(s, a, s', r, d)`` from the map (Section 4).
@@ -310,12 +327,18 @@ class GWRReplay:
         insert = activation < self.a_T and habituated  # line 6
         if insert:
             node = self._new_node(x, C, done, self._nearest)  # line 7: w_r = x, d_r = d_t (Eq. 2)
-            self.neighbours.connect(node, b)  # line 8
-            self.neighbours.connect(node, s)
-            self.neighbours.disconnect(b, s)
+            if self._authors:  # their code: r gets no edge, and the edge b - s is made, not dropped
+                self.neighbours.connect(b, s)
+            else:
+                self.neighbours.connect(node, b)  # line 8
+                self.neighbours.connect(node, s)
+                self.neighbours.disconnect(b, s)
         else:
             node = b
-            self.neighbours.connect(b, s)  # line 11: create or reset (age 0)
+            if self._authors:  # their code: line 11 removes the edge b - s
+                self.neighbours.disconnect(b, s)
+            else:
+                self.neighbours.connect(b, s)  # line 11: create or reset (age 0)
             self._adapt(b, target)  # lines 12 and 15
             if link is not None:  # line 13, Eq. 1: d_b <- phi * d_t + (1 - phi) * d_b
                 phi = self.params["phi"]
@@ -324,7 +347,9 @@ class GWRReplay:
             self._link(ch.prev, node, link[0], link[1])  # lines 9c / 13, Eqs. 3-5
         self._update_context(ch, node)  # line 17
         ch.prev = node
-        if not insert:  # line 14: age b's edges, drop old ones, then (optionally) lone nodes
+        if not insert and self._authors:  # their code: each neighbour update removed its edge
+            self.neighbours.disconnect_all(b)
+        elif not insert:  # line 14: age b's edges, drop old ones, then (optionally) lone nodes
             partners = self.neighbours.age_and_prune(b, self.params["max_edge_age"])
             if self.params["remove_isolated_nodes"] and partners:
                 lone = {j for j in partners if self.neighbours.degree(j) == 0}
@@ -751,10 +776,13 @@ def _check_params(**p: Any) -> dict[str, Any]:
         if not isinstance(p[name], (bool, np.bool_)):
             raise ValueError(f"{name} must be True or False; got {p[name]!r}")
         out[name] = bool(p[name])
-    if p["sampling"] not in SAMPLING_MODES:
-        raise ValueError(f"sampling must be one of {SAMPLING_MODES}; got {p['sampling']!r}")
-    out["sampling"] = p["sampling"]
+    if p["sampling"] is not None and p["sampling"] not in SAMPLING_MODES:
+        raise ValueError(
+            f"sampling must be one of {SAMPLING_MODES} (or None: the variant's); got {p['sampling']!r}"
+        )
+    out["sampling"] = p["sampling"]  # (resolved below, keeping its place in params)
     if p["context_dtype"] not in CONTEXT_DTYPES:
         raise ValueError(f"context_dtype must be one of {CONTEXT_DTYPES}; got {p['context_dtype']!r}")
     out["context_dtype"] = p["context_dtype"]
+    out["variant"], out["sampling"] = resolve_variant(p)  # sampling None: uniform-node or edge-count
     return out

@@ -92,6 +92,13 @@ class NeighbourEdges:
         self._unlink(e)
         return True
 
+    def disconnect_all(self, i: int) -> int:
+        """Remove every edge of ``i``; returns how many there were."""
+        records = self._records(i)
+        for e, _ in records:
+            self._unlink(e)
+        return len(records)
+
     def age_and_prune(self, i: int, max_age: int) -> list[int]:
         """Age every edge of ``i`` by one and remove those older than ``max_age``; returns the
         other endpoints of the removed edges."""
