@@ -175,6 +175,23 @@ def test_train_with_float16_contexts(tmp_path):
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1
 
 
+def test_train_with_the_authors_code_variant(tmp_path):
+    out = mapreplay("train", "--env", "InvertedPendulum-v5", "--memory", "gwr", "--variant", "authors-code",
+                    "--seed", "0", "--runs-dir", str(tmp_path), *FLAGS)
+    assert out.returncode == 0, out.stderr
+    (run,) = tmp_path.iterdir()
+    cfg = json.loads((run / "config.json").read_text())["config"]
+    assert (cfg["variant"], cfg["sampling"]) == ("authors-code", "edge-count")
+    from mapreplay import GWRReplay
+
+    mem = GWRReplay.load(run / "memory.npz")
+    assert (mem.params["variant"], mem.params["sampling"]) == ("authors-code", "edge-count")
+    bad = mapreplay("train", "--variant", "authors-code", "--sampling", "uniform-node",
+                    "--runs-dir", str(tmp_path), *FLAGS)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+    assert "sampling='uniform-node' contradicts variant='authors-code'" in bad.stderr
+
+
 # ------------------------------------------------------------------------------------------------
 # --resume on a run folder that cannot be resumed: one line naming the file, exit 2, no change
 

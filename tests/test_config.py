@@ -22,7 +22,7 @@ def test_defaults_are_the_papers():
         "activation_threshold": 0.95, "habituation_threshold": 0.8, "tau_b": 0.3, "tau_n": 0.1,
         "kappa": 1.05, "phi": 0.7, "context_depth": 4, "beta": 0.7, "max_edge_age": 10,
         "eps_b": 0.1, "eps_n": 0.001, "remove_isolated_nodes": False, "sampling": "uniform-node",
-        "strict_habituation": False, "context_dtype": "float32",
+        "strict_habituation": False, "context_dtype": "float32", "variant": "paper",
     }
     assert (c.agent, c.runs_dir, c.run_name, c.checkpoint_every, c.torch_threads, c.progress) == (
         "ddpg", "runs", None, 0, 1, True)
@@ -33,8 +33,11 @@ def test_gwr_keys_match_the_memorys_keywords():
 
     params = inspect.signature(GWRReplay.__init__).parameters
     assert set(GWR_KEYS) == {k for k in params if k not in ("self", "state_dim", "action_dim", "seed")}
-    for k in GWR_KEYS:  # same defaults as the memory's own
-        assert getattr(TrainConfig(), k) == params[k].default
+    fields = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+    for k in GWR_KEYS:  # same defaults as the memory's own (sampling: None, the variant's)
+        assert fields[k] == params[k].default
+    # and the same values once resolved: a default config builds the default map
+    assert TrainConfig().gwr_kwargs() == GWRReplay(1, 1).params
 
 
 def test_every_field_has_a_docstring_for_the_help():
@@ -64,6 +67,8 @@ def test_every_field_has_a_docstring_for_the_help():
         ({"habituation_threshold": 0.0}, "habituation_threshold must be in (0, 1]; got 0.0"),
         ({"max_edge_age": 0}, "max_edge_age must be an integer >= 1; got 0"),
         ({"sampling": "random"}, "sampling must be one of"),
+        ({"variant": "authors"}, "variant must be one of ('paper', 'authors-code'); got 'authors'"),
+        ({"variant": "authors-code"}, "sampling='uniform-node' contradicts variant='authors-code'"),
         ({"run_name": "a/b"}, "run_name must be a plain folder name; got 'a/b'"),
         ({"torch_threads": 0}, "torch_threads must be a positive integer; got 0"),
     ],
@@ -74,6 +79,16 @@ def test_validate_says_what_is_wrong_in_one_line(change, message):
         cfg.validate(check_env=False)
     assert str(exc.value).startswith(message)
     assert "\n" not in str(exc.value)
+
+
+def test_the_variant_sets_the_sampling_unless_it_is_given():
+    assert (TrainConfig().variant, TrainConfig().sampling) == ("paper", "uniform-node")
+    cfg = TrainConfig(variant="authors-code").validate(check_env=False)
+    assert cfg.sampling == "edge-count"  # recorded as what the run uses
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    mem = make_memory(cfg, 4, 1)
+    assert (mem.params["variant"], mem.params["sampling"]) == ("authors-code", "edge-count")
+    assert TrainConfig(sampling="edge-count").validate(check_env=False).variant == "paper"
 
 
 def test_gwr_settings_are_checked_for_fifo_runs_too():

@@ -15,6 +15,7 @@ def test_fifo_baselines_differing_only_in_gwr_settings_are_one_setting():
         ("strict_habituation", True),
         ("context_dtype", "float16"),
         ("sampling", "edge-count"),
+        ("variant", "authors-code"),
     ):
         assert signature(_fifo(**{key: other})) == signature(base), key
 
@@ -23,6 +24,15 @@ def test_gwr_runs_differing_in_a_gwr_setting_are_two_settings():
     gwr = TrainConfig(memory="gwr").to_dict()
     assert signature({**gwr, "strict_habituation": True}) != signature(gwr)
     assert signature({**gwr, "context_dtype": "float16"}) != signature({**gwr, "context_dtype": "float32"})
+    authors = TrainConfig(memory="gwr", variant="authors-code").to_dict()
+    assert signature(authors) != signature({**authors, "variant": "paper"})
+
+
+def test_a_run_recorded_before_variant_existed_was_the_papers():
+    old = TrainConfig(memory="gwr").to_dict()
+    del old["variant"]
+    assert run_config({"config": old})["variant"] == "paper"
+    assert signature(run_config(old)) == signature(TrainConfig(memory="gwr").to_dict())
 
 
 def test_a_run_recorded_before_context_dtype_existed_held_float32_contexts():

@@ -234,6 +234,22 @@ def test_a_finished_run_with_other_settings_is_an_error(tmp_path: Path) -> None:
         sw.run_sweep(sw.build_sweep(changed, tmp_path), sw.LocalBackend(1), runner=FAKE)
 
 
+def test_the_variant_sets_each_trials_sampling(tmp_path: Path) -> None:
+    from mapreplay.config import TrainConfig
+
+    data = {"seeds": [0], "settings": [
+        {"name": "paper"}, {"name": "authors", "variant": "authors-code"},
+        {"name": "edge", "sampling": "edge-count"}, {"name": "fifo", "memory": "fifo"},
+    ]}  # fmt: skip
+    s = sw.build_sweep(data, tmp_path)
+    assert [(t.config["variant"], t.config["sampling"]) for t in s.trials] == [
+        ("paper", "uniform-node"), ("authors-code", "edge-count"), ("paper", "edge-count"),
+        ("paper", "uniform-node"),
+    ]  # fmt: skip
+    for t in s.trials:  # exactly what the run will record, so a finished one is recognised
+        assert TrainConfig.from_dict(t.config).to_dict() == t.config
+
+
 def test_ray_temp_dir_is_short() -> None:
     d = sw.ray_temp_dir(Path("/some/very/long/path" * 10))
     assert str(d).startswith("/tmp/mr-ray-") and len(str(d)) <= sw.MAX_RAY_TEMP_LEN

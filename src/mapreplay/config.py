@@ -28,6 +28,7 @@ GWR_KEYS = (
     "sampling",
     "strict_habituation",
     "context_dtype",
+    "variant",
 )
 
 # fields that only say how a run is shown or stored, not what it computes
@@ -100,12 +101,14 @@ class TrainConfig:
     """Learning rate of the BMU's neighbours."""
     remove_isolated_nodes: bool = False
     """Remove nodes left without neighbourhood edges (Algorithm 2 l. 14; off as published)."""
-    sampling: Literal["uniform-node", "edge-count"] = "uniform-node"
-    """GWR-R sampling: uniform-node (paper text) or edge-count (authors' code)."""
+    sampling: Literal["uniform-node", "edge-count"] | None = None
+    """GWR-R sampling: uniform-node (paper text) or edge-count (authors' code); unset: the variant's."""
     strict_habituation: bool = False
     """Insert only when h_b < h_T (the paper's text) instead of <= (Algorithm 2)."""
     context_dtype: Literal["float16", "float32"] = "float32"
     """Storage of the node contexts: float16 halves them (positions etc. stay float32)."""
+    variant: Literal["paper", "authors-code"] = "paper"
+    """GWR-R as the paper states it, or as the authors' published code behaves (docs/algorithm.md)."""
 
     # --- FIFO and reservoir -----------------------------------------------------------------
     capacity: int = 1_000_000
@@ -124,6 +127,10 @@ class TrainConfig:
     """Show a progress bar."""
 
     # ----------------------------------------------------------------------------------------
+
+    def __post_init__(self) -> None:
+        if self.sampling is None:  # recorded as what the run uses
+            self.sampling = default_sampling(self.variant)  # type: ignore[assignment]
 
     def gwr_kwargs(self) -> dict[str, Any]:
         """The GWRReplay keyword arguments of this config (without seed)."""
@@ -178,6 +185,14 @@ class TrainConfig:
         if check_env:
             env_spaces(self.env)
         return self
+
+
+def default_sampling(variant: Any) -> str | None:
+    """The sampling of ``variant`` when ``sampling`` is not set: uniform-node for the paper,
+    edge-count for the authors' code (None for an unknown variant: ``validate`` says so)."""
+    from mapreplay.memory.variant import SAMPLING
+
+    return SAMPLING.get(variant) if isinstance(variant, str) else None
 
 
 def _positive_int(name: str, value: Any) -> None:

@@ -67,7 +67,7 @@ def run_config(data: dict[str, Any]) -> dict[str, Any]:
 
 # Settings added after runs were recorded without them, with the value the code that wrote those
 # runs used: an old run is the same setting as a new one that names that value.
-WRITTEN_BEFORE = {"context_dtype": "float32", "switch_at": None}
+WRITTEN_BEFORE = {"context_dtype": "float32", "switch_at": None, "variant": "paper"}
 
 
 def env_slug(env: str) -> str:
@@ -197,7 +197,7 @@ NOT_A_SETTING = {
 GWR_ONLY = {
     "activation_threshold", "habituation_threshold", "tau_b", "tau_n", "kappa", "phi",
     "context_depth", "beta", "max_edge_age", "eps_b", "eps_n", "remove_isolated_nodes", "sampling",
-    "strict_habituation", "context_dtype",
+    "strict_habituation", "context_dtype", "variant",
 }  # fmt: skip
 
 

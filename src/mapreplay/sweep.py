@@ -217,6 +217,8 @@ def build_sweep(
     source: Path | None = None,
 ) -> Sweep:
     """Expand the grid of a parsed sweep file (see the module docstring for the format)."""
+    from mapreplay.config import default_sampling
+
     where = str(source or name)
     known = {"name", "results", "seeds", "base", "settings", "description"}
     unknown = sorted(set(data) - known)
@@ -282,6 +284,8 @@ def build_sweep(
             for seed in s_seeds:
                 cfg = {**fields, **merged, "env": env, "seed": seed, "progress": False,
                        "torch_threads": 1}  # fmt: skip
+                if cfg["sampling"] is None:  # what the run will record (TrainConfig resolves it)
+                    cfg["sampling"] = default_sampling(cfg["variant"])
                 memory = cfg["memory"]
                 run_name = f"{env_slug(env)}__{memory}__{seed}"
                 cfg["runs_dir"] = str(results / sname)

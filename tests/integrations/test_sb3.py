@@ -268,6 +268,32 @@ def test_context_dtype_reaches_the_map():
     assert GWRReplayBuffer(100, OBS2, ACT1).memory.params["context_dtype"] == "float32"
 
 
+def test_variant_reaches_the_map():
+    from mapreplay.integrations.sb3 import GWR_KEYWORDS
+
+    assert "variant" in GWR_KEYWORDS  # every keyword-only argument of GWRReplay
+    p = GWRReplayBuffer(100, OBS2, ACT1, variant="authors-code").memory.params
+    assert (p["variant"], p["sampling"]) == ("authors-code", "edge-count")
+    p = GWRReplayBuffer(100, OBS2, ACT1).memory.params
+    assert (p["variant"], p["sampling"]) == ("paper", "uniform-node")
+    with pytest.raises(ValueError, match="contradicts variant='authors-code'"):
+        GWRReplayBuffer(100, OBS2, ACT1, variant="authors-code", sampling="uniform-node")
+
+
+def test_authors_code_links_a_timeouts_reset_state_with_action_0():
+    buf = exact_buffer(variant="authors-code")
+    step(buf, [10, 0], [11, 0], [0.1], 1.0, False)
+    step(buf, [11, 0], [12, 0], [0.2], 1.0, True,
+         [{"TimeLimit.truncated": True, "terminal_observation": np.array([12.0, 0.0])}])
+    step(buf, [50, 0], [51, 0], [0.3], 1.0, False)
+    mem = buf.memory
+    assert (mem.num_edges, mem.num_transitions, len(mem)) == (4, 4, 2 + 5)
+    assert edge_set(mem) == {((10, 0), (11, 0)), ((11, 0), (12, 0)), ((12, 0), (50, 0)), ((50, 0), (51, 0))}
+    b = mem.sample(4_000)
+    reset = (b.states == [12, 0]).all(axis=1)
+    assert set(b.actions[reset, 0].tolist()) == {0.0} and set(b.rewards[reset, 0].tolist()) == {0.0}
+
+
 def test_bad_rows():
     buf = exact_buffer(n_envs=2)
     with pytest.raises(ValueError, match=r"obs must have shape \(2, 2\)"):
