@@ -69,7 +69,8 @@ class GWRReplayBuffer(ReplayBuffer):
     - ``done`` given to the map is *terminated*: with ``handle_timeout_termination`` (SB3's
       default) a time-limit truncation (``infos[i]["TimeLimit.truncated"]``) is stored with
       done 0, as SB3 itself does. Every episode end (terminated or truncated) ends the chain,
-      so the reset observation is never linked to the last one (no fake transition).
+      so the reset observation is never linked to the last one (no fake transition; with
+      ``variant="authors-code"`` a truncated one is, as the authors' code does).
     - ``next_obs`` must be the true next observation, the same contract as ``ReplayBuffer``:
       SB3's ``_store_transition`` has already put ``infos[i]["terminal_observation"]``
       (un-normalised under ``VecNormalize``) in place of the reset observation.
