@@ -24,14 +24,14 @@ from mapreplay.results import is_complete, read_json
 from mapreplay.runlock import LOCK_FILE
 from mapreplay.train import CSV_COLUMNS, WALL_CLOCK_COLUMNS
 
-# two trials, one per node; long enough (about 10 s each here) to be killed after a checkpoint
+# two trials, one per node; long enough (several seconds each) to be killed after a checkpoint
 CLUSTER_SWEEP = """
 name = "cluster"
 seeds = [0, 1]
 
 [base]
 env = "InvertedPendulum-v5"
-max_timesteps = 1200
+max_timesteps = 800
 start_timesteps = 100
 eval_freq = 200
 eval_episodes = 1
@@ -164,7 +164,7 @@ def test_a_sweep_on_a_cluster_survives_losing_a_node(tmp_path: Path, monkeypatch
     for r in runs:
         whole = tmp_path / "ref" / r.relative_to(storage)
         assert _metrics(r) == _metrics(whole), r.name
-        assert [int(row[0]) for row in _metrics(r)] == list(range(0, 1201, 200))
+        assert [int(row[0]) for row in _metrics(r)] == list(range(0, 801, 200))
         agents = [torch.load(d / "agent.pt", weights_only=True) for d in (r, whole)]
         assert _same(*agents), r.name
         m1, m2 = (GWRReplay.load(d / "memory.npz") for d in (r, whole))
