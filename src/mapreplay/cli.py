@@ -435,7 +435,11 @@ def _parse(parser: Any, args: list[str]) -> Any:
         raise UsageError(msg) from None
 
 
-BENCHMARKS = {"memory": "bench_memory.py", "overhead": "bench_overhead.py", "context-dtype": "bench_context_dtype.py"}
+BENCHMARKS = {
+    "memory": "bench_memory.py",
+    "overhead": "bench_overhead.py",
+    "context-dtype": "bench_context_dtype.py",
+}
 
 
 def _bench(args: list[str]) -> int:
