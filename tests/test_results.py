@@ -48,3 +48,13 @@ def test_reservoir_runs_are_their_own_setting_and_ignore_gwr_settings():
     res = {**TrainConfig(memory="reservoir", capacity=5000).to_dict()}
     assert setting_of(res).group == "reservoir" and setting_of(res).label == "reservoir 5000"
     assert signature({**res, "activation_threshold": 0.5}) == signature(res)
+
+
+def test_authors_code_runs_are_a_group_of_their_own():
+    from mapreplay.results import setting_of
+
+    cfg = TrainConfig(memory="gwr", activation_threshold=0.96, habituation_threshold=1.0)
+    paper = setting_of(cfg.to_dict())
+    authors = setting_of({**cfg.to_dict(), "variant": "authors-code", "sampling": "edge-count"})
+    assert (paper.group, paper.label) == ("a_T", "a_T = 0.96")
+    assert (authors.group, authors.label) == ("authors", "a_T = 0.96, h_T = 1, authors' code")

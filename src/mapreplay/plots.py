@@ -49,7 +49,7 @@ if TYPE_CHECKING:
 
 # The paper's order (Figures 2-4); other environments follow alphabetically.
 ENV_ORDER = ["InvertedPendulum-v5", "Reacher-v5", "HalfCheetah-v5", "Walker2d-v5"]
-GROUP_ORDER = {BASELINE: 0, "a_T": 1, "h_T": 2, "gwr": 3, "fifo": 4, "reservoir": 5}
+GROUP_ORDER = {BASELINE: 0, "a_T": 1, "h_T": 2, "gwr": 3, "fifo": 4, "reservoir": 5, "authors": 6}
 FIG_FORMATS = ("png", "pdf")
 
 
@@ -286,7 +286,8 @@ def report_markdown(summary: pd.DataFrame, runs: pd.DataFrame, root: Path, figur
         parts += [f"## {env}", ""]
         # Tables 2-4: the a_T block (with the baseline), then the h_T block, then the rest
         rows = []
-        blocks = [("a_T", {BASELINE, "a_T"}), ("h_T", {"h_T"}), ("other", {"gwr", "fifo", "reservoir"})]
+        blocks = [("a_T", {BASELINE, "a_T"}), ("h_T", {"h_T"}),
+                  ("other", {"gwr", "fifo", "reservoir", "authors"})]  # fmt: skip
         for block, groups in blocks:
             first = True
             for _, r in s[s["group"].isin(groups)].iterrows():
@@ -393,6 +394,7 @@ def _tradeoff_figure(summary: pd.DataFrame) -> Any:
     fig, axes = plt.subplots(1, len(envs), figsize=(4.6 * len(envs), 3.8), squeeze=False)
     markers = {"a_T": ("o", "a_T trials"), "h_T": ("^", "h_T trials"), "gwr": ("s", "GWR-R other"),
                "fifo": ("x", "FIFO (smaller)"), "reservoir": ("+", "reservoir"),
+               "authors": ("D", "authors' code"),
                BASELINE: ("*", "baseline")}  # fmt: skip
     for ax, env, letter in zip(axes[0], envs, "ABCDEFGHIJKLMNOP", strict=False):
         s = summary[summary["env"] == env]
@@ -484,8 +486,8 @@ def make_report(results_dir: str | Path, out: str | Path | None = None,
 
     figures: list[str] = []
     groups = set(curves["group"])
-    if groups & {"a_T", "gwr", "fifo", "reservoir"} or groups == {BASELINE}:
-        fig = _curve_figure(curves, {BASELINE, "a_T", "gwr", "fifo", "reservoir"},
+    if groups & {"a_T", "gwr", "fifo", "reservoir", "authors"} or groups == {BASELINE}:
+        fig = _curve_figure(curves, {BASELINE, "a_T", "gwr", "fifo", "reservoir", "authors"},
                             "Activation threshold trials (h_T = 1) and baseline")  # fmt: skip
         figures += _save(fig, out_dir, "fig2_activation")
     if "h_T" in groups:

@@ -169,6 +169,8 @@ def setting_of(config: dict[str, Any], meta: dict[str, Any] | None = None) -> Se
         return Setting("reservoir", f"reservoir {capacity}", float(capacity))
     a_t = _num(config.get("activation_threshold"))
     h_t = _num(config.get("habituation_threshold"))
+    if config.get("variant", "paper") == "authors-code":  # a group of its own: not the paper's trials
+        return Setting("authors", f"a_T = {_fmt(a_t)}, h_T = {_fmt(h_t)}, authors' code", a_t)
     # Section 5.2: each trial lowers one threshold and holds the other at 1.
     if h_t >= 1 and a_t < 1:
         return Setting("a_T", f"a_T = {_fmt(a_t)}", a_t)
