@@ -388,40 +388,58 @@ def _curve_figure(curves: pd.DataFrame, groups: set[str], title: str) -> Any:
 
 
 def _tradeoff_figure(summary: pd.DataFrame) -> Any:
+    """Figure 4: mean return against final memory, in nodes/rows (top row, the paper's measure)
+    and in bytes (bottom row: what the memories really hold, in the layout they were logged
+    with), one column per environment."""
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     envs = sorted(summary["env"].unique(), key=_env_key)
-    fig, axes = plt.subplots(1, len(envs), figsize=(4.6 * len(envs), 3.8), squeeze=False)
+    fig, axes = plt.subplots(2, len(envs), figsize=(4.6 * len(envs), 7.4), squeeze=False)
     markers = {"a_T": ("o", "a_T trials"), "h_T": ("^", "h_T trials"), "gwr": ("s", "GWR-R other"),
                "fifo": ("x", "FIFO (smaller)"), "reservoir": ("+", "reservoir"),
                "authors": ("D", "authors' code"),
                BASELINE: ("*", "baseline")}  # fmt: skip
-    for ax, env, letter in zip(axes[0], envs, "ABCDEFGHIJKLMNOP", strict=False):
-        s = summary[summary["env"] == env]
-        for group, (marker, name) in markers.items():
-            g = s[s["group"] == group].sort_values("final_nodes_mean")
-            if g.empty:
-                continue
-            ls = "-" if group in ("a_T", "h_T") else "none"
-            ax.errorbar(
-                g["final_nodes_mean"], g["mean_return_mean"], yerr=g["mean_return_std"],
-                marker=marker, linestyle=ls, capsize=3, label=name, ms=9 if marker == "*" else 6,
-                color="black" if group == BASELINE else None,
-            )  # fmt: skip
-            for _, r in g.iterrows():
+    panels = (("final_nodes_mean", "final memory size (nodes / rows)"),
+              ("final_bytes_mean", "final memory (MiB)"))  # fmt: skip
+    letters = iter("ABCDEFGHIJKLMNOPQRSTUVWXYZ")
+    for row, (column, xlabel) in enumerate(panels):
+        scale = 2**20 if column == "final_bytes_mean" else 1
+        for ax, env in zip(axes[row], envs, strict=False):
+            s = summary[summary["env"] == env]
+            for group, (marker, name) in markers.items():
+                g = s[s["group"] == group].sort_values(column)
+                if g.empty:
+                    continue
+                ls = "-" if group in ("a_T", "h_T") else "none"
+                ax.errorbar(
+                    g[column] / scale, g["mean_return_mean"], yerr=g["mean_return_std"],
+                    marker=marker, linestyle=ls, capsize=3, label=name, ms=9 if marker == "*" else 6,
+                    color="black" if group == BASELINE else None,
+                )  # fmt: skip
                 if group != BASELINE:
-                    ax.annotate(
-                        str(r["setting"]).replace(" = ", "="), (r["final_nodes_mean"],
-                        r["mean_return_mean"]), fontsize=7, xytext=(3, 3),
-                        textcoords="offset points",
-                    )  # fmt: skip
-        ax.set_title(f"({letter}) {env}", fontsize=10, loc="left")
-        ax.set_xlabel("final memory size (nodes / rows)")
-        ax.set_ylabel("mean return over all evaluations")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+                    _label_points(ax, g[column].to_numpy() / scale, g["mean_return_mean"].to_numpy(),
+                                  [str(v).replace(" = ", "=") for v in g["setting"]])  # fmt: skip
+            ax.set_title(f"({next(letters)}) {env}", fontsize=10, loc="left")
+            if scale == 1:  # 30k, not 30000: Reacher's five-digit ticks ran into each other
+                ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k"))
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("mean return over all evaluations")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def _label_points(ax: Any, xs: Any, ys: Any, labels: list[str]) -> None:
+    """Annotate points sorted by x; a point within 8 % of the axis' x span of the previous one
+    takes its label below the point, so that neighbours' labels do not overlap (Reacher's a_T
+    0.91 and 0.83 end within 5 % of each other)."""
+    span = (max(xs) - min(xs)) or 1.0
+    below = False
+    for i, (x, y, text) in enumerate(zip(xs, ys, labels)):
+        below = i > 0 and abs(x - xs[i - 1]) < 0.08 * span and not below
+        ax.annotate(text, (x, y), fontsize=7, xytext=(3, -10 if below else 3), textcoords="offset points")
 
 
 def _save(fig: Any, out: Path, stem: str) -> list[str]:
