@@ -281,3 +281,36 @@ def test_a_finished_run_whose_metrics_stop_early_is_unfinished(tmp_path: Path) -
     s = pd.read_csv(tmp_path / "out" / "summary.csv")
     assert (s["seeds"][0], s["complete"][0]) == (2, 1)
     assert "**1 unfinished run**" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_labels_of_close_points_alternate_above_and_below():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mapreplay.plots import _label_points
+
+    fig, ax = plt.subplots()
+    _label_points(ax, [30_000, 55_000, 97_000, 101_000], [0, 0, 0, 0], ["a", "b", "c", "d"])
+    offsets = [(t.get_text(), tuple(t.xyann)) for t in ax.texts]
+    # d is within 8 % of the span (71k) of c: below it
+    assert offsets == [("a", (3, 3)), ("b", (3, 3)), ("c", (3, 3)), ("d", (3, -10))]
+    plt.close(fig)
+
+
+def test_figure_4_has_a_bytes_row():
+    import pandas as pd
+
+    from mapreplay.plots import _tradeoff_figure
+
+    summary = pd.DataFrame(
+        {"env": ["E", "E"], "group": ["baseline", "a_T"], "setting": ["baseline", "a_T = 0.9"],
+         "final_nodes_mean": [100.0, 50.0], "final_bytes_mean": [2.0**20, 3 * 2.0**20],
+         "mean_return_mean": [1.0, 2.0], "mean_return_std": [0.0, 0.0]}
+    )  # fmt: skip
+    fig = _tradeoff_figure(summary)
+    top, bottom = fig.axes[0], fig.axes[1]
+    assert top.get_xlabel() == "final memory size (nodes / rows)" and bottom.get_xlabel() == "final memory (MiB)"
+    xs = sorted(x for line in bottom.get_lines() for x in line.get_xdata())
+    assert xs[0] == 1.0 and xs[-1] == 3.0  # bytes in MiB
