@@ -311,6 +311,7 @@ def test_figure_4_has_a_bytes_row():
     )  # fmt: skip
     fig = _tradeoff_figure(summary)
     top, bottom = fig.axes[0], fig.axes[1]
-    assert top.get_xlabel() == "final memory size (nodes / rows)" and bottom.get_xlabel() == "final memory (MiB)"
+    assert top.get_xlabel() == "final memory size (nodes / rows)"
+    assert bottom.get_xlabel() == "final memory (MiB)"
     xs = sorted(x for line in bottom.get_lines() for x in line.get_xdata())
     assert xs[0] == 1.0 and xs[-1] == 3.0  # bytes in MiB
