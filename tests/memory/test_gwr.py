@@ -82,7 +82,8 @@ def check_invariants(mem: GWRReplay) -> None:
     assert (nb.head[n:] == -1).all()
     nb._check(n)
     assert sum(mem.memory_report().values()) == mem.nbytes
-    assert (mem._h[:n] > 0).all() and (mem._h[:n] <= 1).all()
+    # habituation stays in [0, 1] (GWRReplay refuses kappa, tau that would leave it; 0 when kappa = 1)
+    assert (mem._h[:n] >= 0).all() and (mem._h[:n] <= 1).all()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -16,10 +16,11 @@ from mapreplay.memory.base import (
     Batch,
     MemoryFileError,
     check_batch_size,
+    check_capacity,
     check_dim,
     check_done,
     check_format_version,
-    check_scalar,
+    check_reward,
     check_vector,
     load_npz,
     rng_from_json,
@@ -47,7 +48,7 @@ class FIFOReplay:
     ):
         self.state_dim = check_dim("state_dim", state_dim)
         self.action_dim = check_dim("action_dim", action_dim)
-        self.capacity = check_dim("capacity", capacity)
+        self.capacity = check_capacity(capacity)
         if not isinstance(compact, bool):
             raise ValueError(f"compact must be True or False; got {compact!r}")
         self.compact = compact
@@ -87,7 +88,7 @@ class FIFOReplay:
         s = check_vector("state", state, self.state_dim)
         a = check_vector("action", action, self.action_dim)
         s2 = check_vector("next_state", next_state, self.state_dim)
-        r = check_scalar("reward", reward)
+        r = check_reward(reward)
         d = 1.0 if check_done(done) else 0.0  # -0.0 too becomes 0.0: both layouts give the same bits
         self.rows.put(self.ptr, s, a, s2, r, d, self.size)
         self.ptr = (self.ptr + 1) % self.capacity

@@ -27,9 +27,11 @@ from mapreplay.memory.base import (
     Batch,
     MemoryFileError,
     check_batch_size,
+    check_chain,
     check_dim,
     check_done,
     check_format_version,
+    check_reward,
     check_scalar,
     check_vector,
     grown,
@@ -52,6 +54,15 @@ FORMAT_VERSION = 2  # 1: positions and contexts in one float32 table, slab neigh
 # float16 holds +-65504; a context is a convex combination of inputs (and of the first two
 # nodes, in [0, 1)), so inputs within this bound keep every context finite
 FLOAT16_STATE_LIMIT = 65000.0
+F16_WHY = ", which float16 contexts cannot hold; scale the observations or use context_dtype='float32'"
+# The map's updates take differences of two stored float32 values (x - w_b, C_k - c_b,k), which
+# overflow float32 (+-3.4e38) beyond +-1.7e38. Within +-1e38 every update is a convex
+# combination of stored values and inputs (steps eps * h are in [0, 1]: see _check_params), so
+# no stored value leaves +-1e38 by more than rounding, and distances are float64 sums: every
+# value add accepts is handled exactly as a small one is.
+MAP_VALUE_LIMIT = 1e38
+MAP_WHY = (", the largest value a map takes: its updates subtract two stored float32 values, which "
+           "overflows float32 beyond +-1.7e38")  # fmt: skip
 
 _FIRST_CAPACITY = 64
 # every per-node array, one row per node (grown, copied and swap-removed together; the search
@@ -173,18 +184,15 @@ class GWRReplay:
         ``variant="authors-code"`` that state is learned from the authors' "reset row" instead
         (done 0; linked from the final state with action 0, reward 0 unless it terminated).
         """
-        s = check_vector("state", state, self.state_dim)
-        a = check_vector("action", action, self.action_dim)
-        s2 = check_vector("next_state", next_state, self.state_dim)
-        r = check_scalar("reward", reward)
-        d = check_done(done)
         if self._ctx_dtype == np.float16:
-            for name, v in (("state", s), ("next_state", s2)):
-                if np.abs(v).max() > FLOAT16_STATE_LIMIT:
-                    raise ValueError(
-                        f"{name} has a value beyond +-{FLOAT16_STATE_LIMIT:g}, which float16 contexts "
-                        f"cannot hold; scale the observations or use context_dtype='float32'"
-                    )
+            lim, why = FLOAT16_STATE_LIMIT, F16_WHY
+        else:
+            lim, why = MAP_VALUE_LIMIT, MAP_WHY
+        s = check_vector("state", state, self.state_dim, lim, why)
+        a = check_vector("action", action, self.action_dim, MAP_VALUE_LIMIT, MAP_WHY)
+        s2 = check_vector("next_state", next_state, self.state_dim, lim, why)
+        r = check_reward(reward, MAP_VALUE_LIMIT, MAP_WHY)
+        d = check_done(done)
         ch = self._chain(chain)
         if ch.last is None or not np.array_equal(ch.last, s):
             # Algorithm 1 line 17: an episode's first state, unlinked. The authors' code learns it
@@ -552,8 +560,7 @@ class GWRReplay:
         self.n -= 1
 
     def _chain(self, chain: Any) -> _Chain:
-        if isinstance(chain, bool) or not isinstance(chain, (int, np.integer)) or chain < 0:
-            raise ValueError(f"chain must be a non-negative integer; got {chain!r}")
+        chain = check_chain(chain)
         ch = self._chains.get(int(chain))
         if ch is None:
             ch = _Chain(-1, None, np.zeros((self.K, self.state_dim), np.float32))
@@ -763,14 +770,25 @@ def _check_params(**p: Any) -> dict[str, Any]:
         if not 0.0 <= v <= 1.0:
             raise ValueError(f"{name} must be in [0, 1]; got {v}")
         out[name] = v
+    # habituation h <- h + tau kappa (1 - h) - tau maps [0, 1] into [0, 1] (so the steps eps h of
+    # every update are in [0, 1], and positions stay between their inputs) exactly when
+    # kappa >= 1 and tau (kappa - 1) <= 1: it is affine, with h = 1 -> 1 - tau and h = 0 -> tau (kappa - 1)
     kappa = check_scalar("kappa", p["kappa"])
-    if kappa <= 0:
-        raise ValueError(f"kappa must be positive; got {kappa}")
+    if kappa < 1.0:
+        raise ValueError(f"kappa must be at least 1 (h tends to 1 - 1/kappa, < 0 if kappa < 1); got {kappa}")
+    for name in ("tau_b", "tau_n"):
+        if out[name] * (kappa - 1.0) > 1.0:
+            raise ValueError(
+                f"{name} * (kappa - 1) must be at most 1, or habituation leaves [0, 1]; got "
+                f"{name} = {out[name]}, kappa = {kappa}"
+            )
     out["kappa"] = kappa
-    for name, low in (("context_depth", 0), ("max_edge_age", 1)):
+    for name, low, high in (("context_depth", 0, 64), ("max_edge_age", 1, 2**31 - 2)):
         v = p[name]
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < low:
             raise ValueError(f"{name} must be an integer >= {low}; got {v!r}")
+        if v > high:
+            raise ValueError(f"{name} must be at most {high:,}; got {v!r}")
         out[name] = int(v)
     for name in ("remove_isolated_nodes", "strict_habituation"):
         if not isinstance(p[name], (bool, np.bool_)):

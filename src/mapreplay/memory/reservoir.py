@@ -16,10 +16,11 @@ from mapreplay.memory.base import (
     Batch,
     MemoryFileError,
     check_batch_size,
+    check_capacity,
     check_dim,
     check_done,
     check_format_version,
-    check_scalar,
+    check_reward,
     check_vector,
     load_npz,
     rng_from_json,
@@ -39,7 +40,7 @@ class ReservoirReplay:
     def __init__(self, state_dim: int, action_dim: int, capacity: int, seed: int | None = 0):
         self.state_dim = check_dim("state_dim", state_dim)
         self.action_dim = check_dim("action_dim", action_dim)
-        self.capacity = check_dim("capacity", capacity)
+        self.capacity = check_capacity(capacity)
         self.rng = np.random.default_rng(seed)  # the replacement draws and the sampling
         self.seen = 0  # transitions added so far, kept or not
         self.rows = Rows(self.state_dim, self.action_dim, self.capacity)
@@ -49,7 +50,7 @@ class ReservoirReplay:
         s = check_vector("state", state, self.state_dim)
         a = check_vector("action", action, self.action_dim)
         s2 = check_vector("next_state", next_state, self.state_dim)
-        r = check_scalar("reward", reward)
+        r = check_reward(reward)
         d = 1.0 if check_done(done) else 0.0
         t = self.seen
         if t < self.capacity:
