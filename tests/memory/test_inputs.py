@@ -3,11 +3,13 @@ exactly or refused before anything changes; values of the wrong kind are refused
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from test_gwr import check_invariants, edges, place
 
-from mapreplay import FIFOReplay, GWRReplay, ReservoirReplay
+from mapreplay import FIFOReplay, GWRReplay, MemoryFileError, ReservoirReplay
 from mapreplay.memory.base import MAX_BATCH
 from mapreplay.memory.search import brute_force
 
@@ -145,6 +147,38 @@ def test_rows_store_all_of_float32_and_refuse_what_it_cannot_hold(cls, tmp_path)
     with pytest.raises(ValueError, match=r"reward must lie within \+-3.40282e\+38, float32's range; got 1e"):
         mem.add([0, 0, 0], [0, 0], [0, 0, 0], 1e39, False)  # before: stored as inf
     unchanged(mem, before, tmp_path / "b.npz")
+
+
+def test_a_header_with_a_non_finite_value_is_refused(tmp_path):
+    p = tmp_path / "m.npz"
+    walk(mem := GWRReplay(3, 2, seed=0), 10)
+    mem.save(p)
+    with np.load(p) as f:
+        arrays = {k: f[k] for k in f.files}
+    text = str(arrays["meta"])
+    floats = [k for k, v in json.loads(text)["params"].items() if isinstance(v, float)]
+    assert len(floats) == 9  # a_T, h_T, tau_b, tau_n, phi, beta, eps_b, eps_n, kappa
+    for key in [*floats, "n", "node_capacity"]:
+        for bad in ("NaN", "Infinity", "-Infinity", "1e999"):
+            meta = json.loads(text)
+            (meta["params"] if key in floats else meta)[key] = "@"
+            arrays["meta"] = np.array(json.dumps(meta).replace('"@"', bad))
+            np.savez(p, **arrays)
+            with pytest.raises(MemoryFileError, match="non-finite|beyond float64"):
+                GWRReplay.load(p)
+
+
+def test_a_format_1_header_with_max_sqn_nan_is_refused(tmp_path):
+    """The issue's case: format 1's header held max_sqn (gone from format 2)."""
+    from pathlib import Path
+
+    with np.load(Path(__file__).parent / "data" / "gwr_v1.npz") as f:
+        arrays = {k: f[k] for k in f.files}
+    meta = json.loads(str(arrays["meta"]))
+    arrays["meta"] = np.array(json.dumps(meta).replace(f'"max_sqn": {meta["max_sqn"]}', '"max_sqn": NaN'))
+    np.savez(tmp_path / "v1.npz", **arrays)
+    with pytest.raises(MemoryFileError, match="NaN, a non-finite number"):
+        GWRReplay.load(tmp_path / "v1.npz")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -228,7 +228,8 @@ class SlabGraph:
         return out
 
     def restore(self, prefix: str, arrays: dict[str, np.ndarray], n: int, node_capacity: int) -> None:
-        """Inverse of :meth:`state`; raises ``ValueError`` on inconsistent arrays."""
+        """Inverse of :meth:`state`; raises ``ValueError`` on inconsistent arrays: slabs outside
+        the arena or overlapping, edges to nodes that do not exist, an edge listed twice."""
         start = arrays[f"{prefix}start"]
         deg = arrays[f"{prefix}deg"].astype(np.int64)
         cap = arrays[f"{prefix}cap"].astype(np.int64)
@@ -237,7 +238,7 @@ class SlabGraph:
         arena = int(arrays[f"{prefix}arena"])
         if not (start.shape == deg.shape == cap.shape == (n,)):
             raise ValueError(f"edge tables {prefix!r} do not match {n} nodes")
-        start = start.astype(np.int64)
+        start = start.astype(np.int64)  # int64 in format 1: checked before it is cast to int32
         if (
             arena < used
             or arena >= 2**31
@@ -247,9 +248,14 @@ class SlabGraph:
             or (start + cap > used).any()
         ):
             raise ValueError(f"edge tables {prefix!r} have slabs outside the arena")
-        for k, (_, shape) in self._spec.items():
-            if arrays[f"{prefix}{k}"].shape != (used, *shape):
-                raise ValueError(f"edge payload {prefix}{k} has the wrong shape")
+        order = np.flatnonzero(cap > 0)
+        order = order[np.argsort(start[order], kind="stable")]
+        if (start[order][1:] < (start + cap)[order][:-1]).any():
+            raise ValueError(f"edge tables {prefix!r} have slabs that overlap")
+        for k, (dtype, shape) in self._spec.items():
+            got = arrays[f"{prefix}{k}"]
+            if got.shape != (used, *shape) or got.dtype != np.dtype(dtype):
+                raise ValueError(f"edge payload {prefix}{k} has the wrong shape or dtype")
         self.start = np.zeros(node_capacity, np.int32)
         self.deg = np.zeros(node_capacity, np.int32)
         self.cap = np.zeros(node_capacity, np.int32)
@@ -261,6 +267,9 @@ class SlabGraph:
             self.data[k][:used] = arrays[f"{prefix}{k}"]
         self.used = used
         self.live = int(deg.sum())
-        live_targets = self.nbr[self.live_slots()[0]]
+        live_targets = self.nbr[self.live_slots()[0]].astype(np.int64)
         if len(live_targets) and (live_targets.min() < 0 or live_targets.max() >= n):
             raise ValueError(f"edge tables {prefix!r} point at nodes that do not exist")
+        pairs = self.sources()[: len(live_targets)] * n + live_targets
+        if len(np.unique(pairs)) != len(pairs):
+            raise ValueError(f"edge tables {prefix!r} list an edge twice")

@@ -22,7 +22,7 @@ from mapreplay.memory.base import (
     check_format_version,
     check_reward,
     check_vector,
-    load_npz,
+    open_npz,
     rng_from_json,
     rng_state_json,
     save_npz_atomic,
@@ -145,17 +145,22 @@ class FIFOReplay:
     def load(cls, path: str | os.PathLike[str]) -> FIFOReplay:
         """A buffer saved by :meth:`save` (format 2) or by mapreplay before the compact layout
         (format 1, plain rows), continuing exactly where it was."""
-        meta, arrays = load_npz(path, cls.KIND)
+        with open_npz(path, cls.KIND) as f:
+            return cls._load(path, f)
+
+    @classmethod
+    def _load(cls, path: Any, f: Any) -> FIFOReplay:
+        meta = f.meta
         version = check_format_version(path, meta, cls.KIND, FORMAT_VERSION)
         try:
-            compact = meta["compact"] if version >= 2 else False
+            compact = meta.get("compact", False) if version >= 2 else False
             if not isinstance(compact, bool):
                 raise ValueError(f"compact must be true or false, not {compact!r}")
-            mem = cls(meta["state_dim"], meta["action_dim"], meta["capacity"], compact=compact)
-            size, ptr = meta["size"], meta["ptr"]
+            mem = cls(meta.get("state_dim"), meta.get("action_dim"), meta.get("capacity"), compact=compact)
+            size, ptr = meta.get("size"), meta.get("ptr")
             if not all(isinstance(x, int) and not isinstance(x, bool) for x in (size, ptr)):
                 raise ValueError(f"size and ptr must be integers, not {size!r} and {ptr!r}")
-            rng = rng_from_json(meta["rng"])
+            rng = rng_from_json(meta.get("rng"))
         except (KeyError, TypeError, ValueError) as exc:
             raise MemoryFileError(f"{str(path)!r} has an invalid FIFOReplay header ({exc})") from exc
         cap = mem.capacity
@@ -166,9 +171,8 @@ class FIFOReplay:
             )
         d, a = mem.state_dim, mem.action_dim
         if compact:
-            slots = meta.get("side_slots")
-            mem.rows = ChainedRows.from_arrays(path, arrays, d, a, cap, size, ptr, slots)
+            mem.rows = ChainedRows.from_file(f, d, a, cap, size, ptr, meta.get("side_slots"))
         else:
-            mem.rows = Rows.from_arrays(path, arrays, d, a, cap, size)
+            mem.rows = Rows.from_file(f, d, a, cap, size)
         mem.size, mem.ptr, mem.rng = size, ptr, rng
         return mem

@@ -25,7 +25,9 @@ import numpy as np
 
 from mapreplay.memory.base import (
     Batch,
+    MemoryFile,
     MemoryFileError,
+    capacity_bound,
     check_batch_size,
     check_chain,
     check_dim,
@@ -35,8 +37,9 @@ from mapreplay.memory.base import (
     check_scalar,
     check_vector,
     grown,
-    load_npz,
-    require_arrays,
+    header_int,
+    open_npz,
+    require_values,
     rng_from_json,
     rng_state_json,
     save_npz_atomic,
@@ -59,8 +62,10 @@ F16_WHY = ", which float16 contexts cannot hold; scale the observations or use c
 # overflow float32 (+-3.4e38) beyond +-1.7e38. Within +-1e38 every update is a convex
 # combination of stored values and inputs (steps eps * h are in [0, 1]: see _check_params), so
 # no stored value leaves +-1e38 by more than rounding, and distances are float64 sums: every
-# value add accepts is handled exactly as a small one is.
+# value add accepts is handled exactly as a small one is. Files may hold up to STORED_LIMIT.
 MAP_VALUE_LIMIT = 1e38
+STORED_LIMIT = 1.5e38  # a loaded map's stored values: any difference of two stays below 3.4e38
+FLOAT16_MAX = 65504.0  # a float16 map's positions and chain contexts feed its float16 contexts
 MAP_WHY = (", the largest value a map takes: its updates subtract two stored float32 values, which "
            "overflows float32 beyond +-1.7e38")  # fmt: skip
 
@@ -615,85 +620,116 @@ class GWRReplay:
     def load(cls, path: str | os.PathLike[str]) -> GWRReplay:
         """Read a memory written by :meth:`save` (any format version this code knows: older
         ones are migrated and continue exactly as they would have); ``MemoryFileError`` (a
-        ``ValueError``) if the file is not one, or is damaged."""
-        meta, arrays = load_npz(path, cls.KIND)
+        ``ValueError``) if the file is not one, or is damaged. Every header field, every
+        member's shape and dtype (from its .npy header, before it is read) and every capacity is
+        checked before anything is allocated, and every value add would refuse is refused."""
+        with open_npz(path, cls.KIND) as f:
+            return cls._load(path, f)
+
+    @classmethod
+    def _load(cls, path: Any, f: MemoryFile) -> GWRReplay:
+        meta = f.meta
         version = check_format_version(path, meta, "GWRReplay", FORMAT_VERSION)
+        # -- the header ---------------------------------------------------------------------
         try:
-            mem = cls(meta["state_dim"], meta["action_dim"], **meta["params"])
-            n, n_trans = int(meta["n"]), int(meta["n_transitions"])
-            rng = rng_from_json(meta["rng"])
-            node_cap, trans_cap = int(meta["node_capacity"]), int(meta["trans_capacity"])
+            d = check_dim("state_dim", meta.get("state_dim"))
+            A = check_dim("action_dim", meta.get("action_dim"))
+            params = meta.get("params")
+            if not isinstance(params, dict):
+                raise ValueError(f"header field 'params' must be an object; got {params!r}")
+            probe = cls(1, 1, **params)  # the keywords, judged as the constructor judges them
+            n = header_int(meta, "n", 2)  # a map starts with 2 nodes and never has fewer
+            n_trans = header_int(meta, "n_transitions", 0, 2**62)
+            node_cap = header_int(meta, "node_capacity", 0)
+            trans_cap = header_int(meta, "trans_capacity", 0)
+            rng = rng_from_json(meta.get("rng"))
         except (KeyError, TypeError, ValueError) as exc:
             raise MemoryFileError(f"{str(path)!r} has an invalid GWRReplay header ({exc})") from exc
-        d, K = mem.state_dim, mem.K
-        n_chain = len(arrays.get("chain_id", ()))
-        shapes: dict[str, tuple[int | None, ...]] = {
-            "w": (n, d),
-            "ctx": (n, K, d),
-            "h": (n,),
-            "done": (n,),
-            "src_list": (None,),
-            "trans_src": (None,),
-            "chain_id": (None,),
-            "chain_prev": (n_chain,),
-            "chain_has_last": (n_chain,),
-            "chain_last": (n_chain, d),
-            "chain_context": (n_chain, K, d),
-            "t_start": (n,),
-            "t_deg": (n,),
-            "t_cap": (n,),
-            "t_nbr": (None,),
-            "t_count": (None,),
-            "t_action": (None, mem.action_dim),
-            "t_reward": (None,),
-            "t_arena": (),
-        }
+        K, p = probe.K, probe.params
+        ctx_dtype = probe._ctx_dtype
+        edge_count = p["sampling"] == "edge-count"
+        removal = p["remove_isolated_nodes"]  # the only way a map's contents shrink
+        # -- every member's declared shape and dtype, before any is read ---------------------
+        f.require({"chain_id": (None,), "t_nbr": (None,), "nb_age": (None,)})
+        n_chain, used, records = (f.declared[k].shape[0] for k in ("chain_id", "t_nbr", "nb_age"))
+        i32, i64, f32 = np.int32, np.int64, np.float32
+        spec: dict[str, tuple[tuple[int | None, ...], Any]] = {
+            "w": ((n, d), f32), "ctx": ((n, K, d), ctx_dtype), "h": ((n,), f32), "done": ((n,), f32),
+            "src_list": ((None,), i32), "trans_src": ((None,), i32),
+            "chain_id": ((n_chain,), i64), "chain_prev": ((n_chain,), i64),
+            "chain_has_last": ((n_chain,), bool),
+            "chain_last": ((n_chain, d), f32), "chain_context": ((n_chain, K, d), f32),
+            "t_start": ((n,), i32 if version >= 2 else i64), "t_deg": ((n,), i32), "t_cap": ((n,), i32),
+            "t_nbr": ((used,), i32), "t_count": ((used,), i32), "t_action": ((used, A), f32),
+            "t_reward": ((used,), f32), "t_arena": ((), i64),
+        }  # fmt: skip
         if version == 1:
-            shapes.update({"out_total": (n,), "nb_start": (n,), "nb_deg": (n,), "nb_cap": (n,)})
-            shapes.update({"nb_nbr": (None,), "nb_eid": (None,), "nb_age": (None,), "nb_arena": ()})
+            f.require({"nb_nbr": (None,)})
+            nb_used = f.declared["nb_nbr"].shape[0]
+            spec.update({
+                "out_total": ((n,), i64), "nb_start": ((n,), i64), "nb_deg": ((n,), i32),
+                "nb_cap": ((n,), i32),
+                "nb_nbr": ((nb_used,), i32), "nb_eid": ((nb_used,), i32), "nb_age": ((records,), i32),
+                "nb_arena": ((), i64),
+            })  # fmt: skip
         else:
-            shapes.update({"nb_head": (n,), "nb_ends": (None, 2), "nb_next": (None, 2), "nb_age": (None,)})
-            shapes["nb_meta"] = (3,)
-            shapes.update({"cell_of": (n,), "cell_next": (n,), "cell_head": (None,), "cell_capacity": ()})
-            shapes.update({"cell_centres": (None, K + 1, d), "cell_radii": (None, K + 1)})
-            shapes.update({"cell_count": (None,), "cell_moves": (None,)})
-        require_arrays(path, arrays, shapes)
+            f.require({"cell_head": (None,)})
+            k = f.declared["cell_head"].shape[0]
+            spec.update({
+                "nb_head": ((n,), i32), "nb_ends": ((records, 2), i32), "nb_next": ((records, 2), i32),
+                "nb_age": ((records,), i32), "nb_meta": ((3,), i64),
+                "cell_of": ((n,), i32), "cell_next": ((n,), i32), "cell_head": ((k,), i32),
+                "cell_capacity": ((), i64), "cell_centres": ((k, K + 1, d), np.float64),
+                "cell_radii": ((k, K + 1), np.float64), "cell_count": ((k,), i32), "cell_moves": ((k,), i32),
+            })  # fmt: skip
+        # read: each member's declared size matches its bytes in the file, so this reads at most
+        # the file's size; the memory's own arrays are allocated only below, once bounded
+        arrays = dict(f.read({k: v[0] for k, v in spec.items()}, {k: v[1] for k, v in spec.items()}))
         try:
-            if n < 2:
-                raise ValueError(f"a map has at least 2 nodes, the file says {n}")
-            if version == 1:  # format 1 doubled its arrays: migrate to this growth policy
-                node_cap, trans_cap = n, n_trans * (mem.params["sampling"] == "edge-count")
-            edge_count = mem.params["sampling"] == "edge-count"
-            if not n <= node_cap < 2**31 or not n_trans * edge_count <= trans_cap < 2**31:
-                raise ValueError("capacities smaller than the contents")
+            node_cap, trans_cap = _capacities(path, arrays, version, n, n_trans, node_cap, trans_cap,
+                                              edge_count, removal)  # fmt: skip
+            _check_values(path, arrays, p, ctx_dtype)
+            mem = cls(d, A, **params)
             mem._alloc_nodes(node_cap)
             mem.n = n
             mem._w[:n], mem._ctx[:n] = arrays["w"], arrays["ctx"]
             mem._h[:n], mem._done[:n] = arrays["h"], arrays["done"]
             mem.temporal.restore("t_", arrays, n, node_cap)
+            T = mem.temporal
+            live, _ = T.live_slots()
+            counts = T.data["count"][live]
+            if len(counts) and counts.min() < 1:
+                raise ValueError(f"array 't_count' must be at least 1 on every edge (it counts transitions); "
+                                 f"it holds {int(counts.min())}")  # fmt: skip
             if version == 1:
-                mem.temporal.compact(tight=True)
+                T.compact(tight=True)
                 mem.neighbours = NeighbourEdges.from_pairs(_v1_neighbour_pairs(arrays, n), n, node_cap)
             else:
                 mem.neighbours.restore(arrays, n, node_cap)
+                live_age = mem.neighbours.age[mem.neighbours.live_records(n)]
+                rule = f"must lie in [0, max_edge_age = {p['max_edge_age']}] on every live edge"
+                require_values(path, "nb_age", live_age, 0, p["max_edge_age"], rule)
             src = arrays["src_list"].astype(np.int64)
             if len(src) and (src.min() < 0 or src.max() >= n):
-                raise ValueError("the source list names nodes that do not exist")
+                raise ValueError("array 'src_list' names nodes that do not exist")
             mem._src_list[: len(src)] = src
             mem._n_src = len(src)
-            out = np.bincount(
-                mem.temporal.sources(), mem.temporal.data["count"][mem.temporal.live_slots()[0]], minlength=n
-            )[:n]
-            if sorted(src.tolist()) != np.flatnonzero(mem.temporal.deg[:n] > 0).tolist():
-                raise ValueError("the source list does not match the temporal edges")
+            counts = T.data["count"][T.live_slots()[0]]  # (format 1: compacted, same order)
+            out = np.bincount(T.sources(), counts, minlength=n)[:n].astype(np.int64)
+            if sorted(src.tolist()) != np.flatnonzero(T.deg[:n] > 0).tolist():
+                raise ValueError("array 'src_list' does not list exactly the nodes with temporal edges")
             if version == 1 and not np.array_equal(arrays["out_total"], out):
                 raise ValueError("edge counts do not match the stored totals")
             if int(out.sum()) != n_trans:
                 raise ValueError("edge counts do not add up to the number of transitions")
-            ts = arrays["trans_src"].astype(np.int32)
+            ts = arrays["trans_src"]
             if edge_count:
                 if len(ts) != n_trans:
-                    raise ValueError("the transition index does not match the edge counts")
+                    raise ValueError("array 'trans_src' does not hold one entry per linked transition")
+                if len(ts) and (ts.min() < 0 or ts.max() >= n):
+                    raise ValueError("array 'trans_src' names nodes that do not exist")
+                if not np.array_equal(np.bincount(ts, minlength=n)[:n], out):
+                    raise ValueError("array 'trans_src' does not match the edge counts")
                 mem._trans_src = np.zeros(trans_cap, np.int32)
                 mem._trans_src[: len(ts)] = ts
             mem._n_trans = n_trans
@@ -702,8 +738,13 @@ class GWRReplay:
                 mem._build_cells(n)
             else:
                 mem.cells.restore(arrays, n, node_cap)
+                if not mem.cells.covers(mem._nodes(), n):
+                    raise ValueError("the search cells' radii do not cover their members")
             mem._chains = {}
-            for i, cid in enumerate(arrays["chain_id"].tolist()):
+            ids = arrays["chain_id"]
+            if len(ids) and (ids.min() < 0 or len(np.unique(ids)) != len(ids)):
+                raise ValueError("array 'chain_id' must hold distinct non-negative chain ids")
+            for i, cid in enumerate(ids.tolist()):
                 prev = int(arrays["chain_prev"][i])
                 if not -1 <= prev < n:
                     raise ValueError(f"chain {cid} points at node {prev}, which does not exist")
@@ -711,6 +752,8 @@ class GWRReplay:
                 mem._chains[int(cid)] = _Chain(prev, last, arrays["chain_context"][i].copy())
             mem.rng = rng
         except (ValueError, IndexError) as exc:
+            if isinstance(exc, MemoryFileError):
+                raise
             raise MemoryFileError(f"{str(path)!r} is not a consistent GWRReplay file ({exc})") from exc
         return mem
 
@@ -733,6 +776,86 @@ def _v1_neighbour_pairs(arrays: dict[str, np.ndarray], n: int) -> list[tuple[int
         raise ValueError("neighbourhood edges refer to unknown edge ids")
     once = src < dst
     return [(int(i), int(j), int(age[e])) for i, j, e in zip(src[once], dst[once], eid[once])]
+
+
+def _capacities(
+    path: Any, arrays: dict[str, np.ndarray], version: int, n: int, n_trans: int, node_cap: int,
+    trans_cap: int, edge_count: bool, removal: bool,
+) -> tuple[int, int]:  # fmt: skip
+    """The node and transition-index capacities to load with, after every capacity the file
+    claims is checked against what the growth policy can have given its contents
+    (:func:`~mapreplay.memory.base.capacity_bound`); ``arrays``' arena and record capacities are
+    replaced by the ones to load with. A claim above the bound is refused, except where the map
+    can have shrunk since it grew (``remove_isolated_nodes``: nodes and their transitions go),
+    where it is lowered to the bound: a loaded map never holds more than its contents justify."""
+
+    def bounded(name: str, claim: int, need: int, bound: int, shrinks: bool, what: str) -> int:
+        if not need <= claim < 2**31:
+            raise MemoryFileError(f"{str(path)!r}: {name} is {claim}, which does not fit {need} {what} "
+                                  "(expected at least that, below 2**31)")  # fmt: skip
+        if claim <= bound:
+            return claim
+        if shrinks:
+            return bound
+        raise MemoryFileError(
+            f"{str(path)!r}: {name} is {claim}, more than the growth policy gives {need} {what} "
+            f"(at most {bound}); the file is damaged"
+        )
+
+    used = len(arrays["t_nbr"])
+    arena = int(arrays["t_arena"])
+    if version == 1:  # format 1 doubled its arrays; migration packs them: load only what is held
+        bounded("array 't_arena'", arena, used, 2**31 - 1, True, "edge slots")
+        nb_arena = int(arrays["nb_arena"])
+        bounded("array 'nb_arena'", nb_arena, len(arrays["nb_nbr"]), 2**31 - 1, True, "edge slots")
+        arrays["t_arena"] = np.array(used, np.int64)
+        arrays["nb_arena"] = np.array(len(arrays["nb_nbr"]), np.int64)
+        return n, n_trans * edge_count
+    # nodes: from _FIRST_CAPACITY, grown to hold n (never fewer, unless nodes were removed)
+    node_cap = bounded("header field 'node_capacity'", node_cap, n, capacity_bound(_FIRST_CAPACITY, n),
+                       removal, "nodes")  # fmt: skip
+    # transition index (edge-count only): from _FIRST_CAPACITY, grown to hold n_trans
+    if edge_count:
+        trans_cap = bounded("header field 'trans_capacity'", trans_cap, n_trans,
+                            capacity_bound(_FIRST_CAPACITY, n_trans), removal, "transitions")  # fmt: skip
+    elif trans_cap != 0:
+        raise MemoryFileError(f"{str(path)!r}: header field 'trans_capacity' is {trans_cap}; a map that "
+                              "samples uniform-node keeps no transition index (0)")  # fmt: skip
+    # temporal arena: from 16 slots. A grow needs the slots in use plus the moving slab's new
+    # size; in use are the slabs (S = sum of t_cap) and dead slots that slab moves left
+    # behind, at most 2 S (a slab grows by at least 1.5 at each move, so the slabs a node left
+    # add up to at most twice the one it has); so need <= 3 S, and S never falls without removal
+    S = int(arrays["t_cap"].astype(np.int64).sum())
+    arena = bounded("array 't_arena'", arena, used, max(used, capacity_bound(16, 3 * S)), removal,
+                    f"edge slots in slabs of {S}")  # fmt: skip
+    arrays["t_arena"] = np.array(arena, np.int64)
+    # neighbourhood records: from 16, grown to hold every record ever handed out (all saved)
+    records = len(arrays["nb_age"])
+    meta = arrays["nb_meta"].copy()
+    meta[0] = bounded("array 'nb_meta' (its capacity)", int(meta[0]), records, capacity_bound(16, records),
+                      False, "edge records")  # fmt: skip
+    arrays["nb_meta"] = meta
+    # search cells: from 4, grown to hold every cell ever made (cells are never dropped)
+    k = len(arrays["cell_head"])
+    cells = bounded("array 'cell_capacity'", int(arrays["cell_capacity"]), max(k, 1), capacity_bound(4, k),
+                    False, "search cells")  # fmt: skip
+    arrays["cell_capacity"] = np.array(cells, np.int64)
+    return node_cap, trans_cap
+
+
+def _check_values(path: Any, arrays: dict[str, np.ndarray], p: dict[str, Any], ctx_dtype: np.dtype) -> None:
+    """Every stored value within what add accepts or what the map's updates make of it."""
+    half = ctx_dtype == np.float16
+    lim = FLOAT16_MAX if half else STORED_LIMIT  # positions and chain contexts feed the contexts
+    rule = f"must be finite and within +-{lim:g}" + (" (float16 contexts)" if half else "")
+    for name in ("w", "ctx", "chain_last", "chain_context"):
+        require_values(path, name, arrays[name], -lim, lim, rule)
+    for name in ("t_action", "t_reward"):
+        require_values(path, name, arrays[name], -STORED_LIMIT, STORED_LIMIT,
+                       f"must be finite and within +-{STORED_LIMIT:g}")  # fmt: skip
+    # h stays in [0, 1] (_check_params; h reaches 0 when kappa = 1); done estimates average 0/1
+    require_values(path, "h", arrays["h"], 0.0, 1.0, "(habituation) must lie in [0, 1]")
+    require_values(path, "done", arrays["done"], 0.0, 1.0, "(done estimates) must lie in [0, 1]")
 
 
 def _top2(dist: np.ndarray, idx: np.ndarray | None) -> tuple[int, int, float]:

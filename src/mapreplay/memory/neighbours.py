@@ -168,6 +168,9 @@ class NeighbourEdges:
         used = len(age)
         if head.shape != (n,) or ends.shape != (used, 2) or nxt.shape != (used, 2):
             raise ValueError("neighbourhood edge tables have inconsistent shapes")
+        for name, arr in (("nb_head", head), ("nb_ends", ends), ("nb_next", nxt), ("nb_age", age)):
+            if arr.dtype != np.int32:
+                raise ValueError(f"array {name!r} has dtype {arr.dtype}, expected int32")
         if not used <= cap < 2**31 or not -1 <= free < used or not 0 <= n_free <= used:
             raise ValueError("neighbourhood edge capacities do not fit their contents")
         self.head = np.full(node_capacity, -1, np.int32)
@@ -179,9 +182,14 @@ class NeighbourEdges:
         self.used, self.free, self.n_free = used, free, n_free
         self._check(n)
 
-    def _check(self, n: int) -> None:
+    def live_records(self, n: int) -> np.ndarray:
+        """The records of live edges (those in the first ``n`` nodes' lists), ascending."""
+        return self._check(n)
+
+    def _check(self, n: int) -> np.ndarray:
         """Every list ends, visits only records naming its node, and every live record sits in
-        both of its endpoints' lists exactly once; the free list holds the rest."""
+        both of its endpoints' lists exactly once; the free list holds the rest. Returns the
+        live records."""
         seen = np.zeros(self.used, np.int64)
         steps = 0
         for i in range(n):
@@ -206,6 +214,7 @@ class NeighbourEdges:
         if free != self.n_free or len(live) + free != self.used:
             raise ValueError("neighbourhood edge records are neither live nor free")
         self.count = len(live)
+        return live
 
     @classmethod
     def from_pairs(cls, pairs: list[tuple[int, int, int]], n: int, node_capacity: int) -> NeighbourEdges:

@@ -22,7 +22,7 @@ from mapreplay.memory.base import (
     check_format_version,
     check_reward,
     check_vector,
-    load_npz,
+    open_npz,
     rng_from_json,
     rng_state_json,
     save_npz_atomic,
@@ -105,7 +105,12 @@ class ReservoirReplay:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> ReservoirReplay:
         """A memory saved by :meth:`save`, continuing exactly where it was."""
-        meta, arrays = load_npz(path, cls.KIND)
+        with open_npz(path, cls.KIND) as f:
+            return cls._load(path, f)
+
+    @classmethod
+    def _load(cls, path: Any, f: Any) -> ReservoirReplay:
+        meta = f.meta
         version = check_format_version(path, meta, cls.KIND, FORMAT_VERSION)
         if version != FORMAT_VERSION:
             raise MemoryFileError(
@@ -113,18 +118,18 @@ class ReservoirReplay:
                 f"{FORMAT_VERSION} exists"
             )
         try:
-            mem = cls(meta["state_dim"], meta["action_dim"], meta["capacity"])
-            seen, size = meta["seen"], meta["size"]
+            mem = cls(meta.get("state_dim"), meta.get("action_dim"), meta.get("capacity"))
+            seen, size = meta.get("seen"), meta.get("size")
             if not all(isinstance(x, int) and not isinstance(x, bool) for x in (seen, size)):
                 raise ValueError(f"seen and size must be integers, not {seen!r} and {size!r}")
-            rng = rng_from_json(meta["rng"])
+            rng = rng_from_json(meta.get("rng"))
         except (KeyError, TypeError, ValueError) as exc:
             raise MemoryFileError(f"{str(path)!r} has an invalid ReservoirReplay header ({exc})") from exc
-        if seen < 0 or size != min(seen, mem.capacity):
+        if not 0 <= seen < 2**62 or size != min(seen, mem.capacity):
             raise MemoryFileError(
                 f"{str(path)!r}: size {size} does not fit {seen} transitions seen and capacity "
-                f"{mem.capacity} (expected size = min(seen, capacity))"
+                f"{mem.capacity} (expected size = min(seen, capacity), seen below 2**62)"
             )
-        mem.rows = Rows.from_arrays(path, arrays, mem.state_dim, mem.action_dim, mem.capacity, size)
+        mem.rows = Rows.from_file(f, mem.state_dim, mem.action_dim, mem.capacity, size)
         mem.seen, mem.rng = seen, rng
         return mem

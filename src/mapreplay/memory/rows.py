@@ -12,7 +12,15 @@ from typing import Any
 
 import numpy as np
 
-from mapreplay.memory.base import Batch, MemoryFileError, grown, require_arrays
+from mapreplay.memory.base import (
+    FLOAT32_MAX,
+    Batch,
+    MemoryFile,
+    MemoryFileError,
+    capacity_bound,
+    grown,
+    require_values,
+)
 
 INITIAL_ROWS = 1024  # rows allocated by a new store (fewer if capacity is smaller)
 
@@ -21,14 +29,6 @@ def allocated_rows(capacity: int, size: int) -> int:
     """The rows a store that has been filled to ``size`` has allocated; a loaded store
     allocates the same, so ``nbytes`` does not change across a save and load."""
     return min(capacity, grown(min(capacity, INITIAL_ROWS), size))
-
-
-def require_dtypes(path: Any, arrays: dict[str, np.ndarray], dtypes: dict[str, Any]) -> None:
-    for name, dtype in dtypes.items():
-        if arrays[name].dtype != np.dtype(dtype):
-            raise MemoryFileError(
-                f"{str(path)!r}: array {name!r} has dtype {arrays[name].dtype}, expected {np.dtype(dtype)}"
-            )
 
 
 def _grow(arr: np.ndarray, rows: int) -> np.ndarray:
@@ -123,23 +123,26 @@ class Rows:
         return {f: getattr(self, f)[:size] for f in self.FIELDS}
 
     @classmethod
-    def from_arrays(
-        cls, path: Any, arrays: dict[str, np.ndarray], state_dim: int, action_dim: int, capacity: int,
-        size: int,
-    ) -> Rows:  # fmt: skip
-        """The store :meth:`to_arrays` wrote; ``MemoryFileError`` for a wrong shape or dtype."""
+    def from_file(cls, f: MemoryFile, state_dim: int, action_dim: int, capacity: int, size: int) -> Rows:
+        """The store :meth:`to_arrays` wrote; ``MemoryFileError`` for a wrong shape or dtype
+        (checked before anything is read), values add refuses, or dones other than 0 and 1."""
         d, a = state_dim, action_dim
         shapes = {"states": (size, d), "actions": (size, a), "next_states": (size, d),
                   "rewards": (size, 1), "dones": (size, 1)}  # fmt: skip
-        require_arrays(path, arrays, shapes)
-        require_dtypes(path, arrays, dict.fromkeys(shapes, np.float32))
-        dones = arrays["dones"]
-        if not np.isin(dones, (0.0, 1.0)).all():
-            raise MemoryFileError(f"{str(path)!r}: dones must be 0 or 1")
+        arrays = f.read(shapes, dict.fromkeys(shapes, np.float32))
+        for name in ("states", "actions", "next_states", "rewards"):
+            require_finite(f.path, name, arrays[name])
+        if not np.isin(arrays["dones"], (0.0, 1.0)).all():
+            raise MemoryFileError(f"{f.path!r}: array 'dones' must hold 0 or 1 (terminated) in every row")
         rows = cls(d, a, capacity, size)
-        for f in cls.FIELDS:
-            getattr(rows, f)[:size] = arrays[f]
+        for name in cls.FIELDS:
+            getattr(rows, name)[:size] = arrays[name]
         return rows
+
+
+def require_finite(path: Any, name: str, arr: np.ndarray) -> None:
+    """Finite float32 values (all within float32's range), as add stores them."""
+    require_values(path, name, arr, -FLOAT32_MAX, FLOAT32_MAX, "must be finite (as add requires)")
 
 
 class ChainedRows:
@@ -290,33 +293,42 @@ class ChainedRows:
         }
 
     @classmethod
-    def from_arrays(
-        cls, path: Any, arrays: dict[str, np.ndarray], state_dim: int, action_dim: int, capacity: int,
-        size: int, ptr: int, slots: Any,
-    ) -> ChainedRows:  # fmt: skip
+    def from_file(
+        cls, f: MemoryFile, state_dim: int, action_dim: int, capacity: int, size: int, ptr: int, slots: Any
+    ) -> ChainedRows:
         """The store :meth:`to_arrays` wrote, with ``slots`` side entries allocated;
-        ``MemoryFileError`` for a wrong shape or dtype or a side table that does not fit."""
-        d, a = state_dim, action_dim
-        require_arrays(path, arrays, {"states": (size, d), "actions": (size, a), "rewards": (size, 1),
-                                      "side_rows": (None,)})  # fmt: skip
-        k = len(arrays["side_rows"])
-        require_arrays(path, arrays, {"side_next_states": (k, d), "side_dones": (k,)})
-        require_dtypes(path, arrays, {"states": np.float32, "actions": np.float32, "rewards": np.float32,
-                                      "side_rows": np.int64, "side_next_states": np.float32,
-                                      "side_dones": np.uint8})  # fmt: skip
+        ``MemoryFileError`` for a wrong shape or dtype (checked before anything is read), values
+        add refuses, or a side table that does not fit."""
+        d, a, path = state_dim, action_dim, f.path
+        f.require({"side_rows": (None,)})
+        k = f.declared["side_rows"].shape[0]
+        shapes = {"states": (size, d), "actions": (size, a), "rewards": (size, 1), "side_rows": (k,),
+                  "side_next_states": (k, d), "side_dones": (k,)}  # fmt: skip
+        dtypes = {"states": np.float32, "actions": np.float32, "rewards": np.float32,
+                  "side_rows": np.int64, "side_next_states": np.float32, "side_dones": np.uint8}  # fmt: skip
+        # side entries: from min(capacity, 16), grown (up to capacity) when every entry is in use,
+        # and in use are at most the rows in use: at most capacity_bound(first, size)
+        first = min(capacity, cls.INITIAL_SLOTS)
+        bound = min(capacity, capacity_bound(first, size))
+        if isinstance(slots, bool) or not isinstance(slots, int) or not max(k, 1) <= slots <= bound:
+            raise MemoryFileError(f"{path!r}: inconsistent index arrays of a compact FIFO: side_slots "
+                                  f"{slots!r} is not between {max(k, 1)} (side_rows' length) and {bound} "
+                                  f"(what the growth policy gives {size} rows)")  # fmt: skip
+        f.require(shapes, dtypes)
+        arrays = f.read(shapes, dtypes)
+        for name in ("states", "actions", "rewards", "side_next_states"):
+            require_finite(path, name, arrays[name])
         rows_at, dones = arrays["side_rows"], arrays["side_dones"]
         newest = (ptr - 1) % capacity
         problem = None
-        if isinstance(slots, bool) or not isinstance(slots, int) or not max(k, 1) <= slots <= capacity:
-            problem = f"side_slots {slots!r} is not between {max(k, 1)} (side_rows' length) and {capacity}"
-        elif k and ((rows_at < 0).any() or (rows_at >= size).any() or (np.diff(rows_at) <= 0).any()):
+        if k and ((rows_at < 0).any() or (rows_at >= size).any() or (np.diff(rows_at) <= 0).any()):
             problem = f"side_rows must be distinct rows in [0, {size}) in increasing order"
         elif size and newest not in rows_at:
             problem = f"the newest row {newest} has no entry in side_rows (its next state is lost)"
         elif not np.isin(dones, (0, 1)).all():
             problem = "side_dones must be 0 or 1"
         if problem:
-            raise MemoryFileError(f"{str(path)!r}: inconsistent index arrays of a compact FIFO: {problem}")
+            raise MemoryFileError(f"{path!r}: inconsistent index arrays of a compact FIFO: {problem}")
         rows = cls(d, a, capacity, size, slots)
         rows.states[:size], rows.actions[:size], rows.rewards[:size] = (
             arrays["states"], arrays["actions"], arrays["rewards"])  # fmt: skip

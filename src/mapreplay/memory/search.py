@@ -418,6 +418,15 @@ class CellIndex:
         cap = int(arrays["cell_capacity"])
         if not 1 <= k <= cap < 2**31:
             raise ValueError("the search cells' capacity does not fit their number")
+        shapes = {"cell_of": (n,), "cell_next": (n,), "cell_head": (k,), "cell_count": (k,),
+                  "cell_moves": (k,), "cell_centres": (k, self.blocks, self.dim),
+                  "cell_radii": (k, self.blocks)}  # fmt: skip
+        for key, shape in shapes.items():
+            want = np.float64 if key in ("cell_centres", "cell_radii") else np.int32
+            if arrays[key].shape != shape or arrays[key].dtype != want:
+                raise ValueError(f"array {key!r} must have shape {shape} and dtype {np.dtype(want)}")
+        if (arrays["cell_moves"] < 0).any():
+            raise ValueError("search cells with a negative count of moves")
         self.cell_of = np.zeros(node_capacity, np.int32)
         self.nxt = np.full(node_capacity, -1, np.int32)
         self.cell_of[:n], self.nxt[:n] = arrays["cell_of"], arrays["cell_next"]
@@ -443,8 +452,10 @@ class CellIndex:
                 raise ValueError(f"search cell {c} counts {self.count[c]} members, lists {m}")
         if not seen.all():
             raise ValueError("some nodes are in no search cell")
-        if not (np.isfinite(self.centres[: self.n_cells]).all() and (self.radii[: self.n_cells] >= 0).all()):
-            raise ValueError("search cells with non-finite centres or negative radii")
+        radii = self.radii[: self.n_cells]
+        finite = np.isfinite(self.centres[: self.n_cells]).all() and np.isfinite(radii).all()
+        if not (finite and (radii >= 0).all()):
+            raise ValueError("search cells with non-finite centres or radii, or negative radii")
 
     def covers(self, nodes: tuple, n: int) -> bool:
         """Every node lies within its cell's radii (the invariant that keeps the search exact)."""
