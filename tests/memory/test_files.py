@@ -210,7 +210,7 @@ def test_a_header_claiming_a_huge_map_is_refused(tmp_path):
     with pytest.raises(MemoryFileError, match=r"array 'w' has shape \(39, 2\), expected \(40, 2\)"):
         GWRReplay.load(p)
     rewrite(p, meta=lambda m: m.update(n=39, state_dim=10**9))
-    with pytest.raises(MemoryFileError, match="state_dim must be an integer from 1 to 65,536"):
+    with pytest.raises(MemoryFileError, match="state_dim must be at most 65,536"):
         GWRReplay.load(p)
 
 
@@ -477,6 +477,7 @@ def _bases(root: Path) -> dict[str, tuple[type, bytes]]:
         ("gwr edge-count, removal", GWRReplay,
          lambda: GWRReplay(3, 2, sampling="edge-count", remove_isolated_nodes=True, max_edge_age=2, seed=1)),
         ("gwr float16", GWRReplay, lambda: GWRReplay(3, 2, context_dtype="float16", context_depth=1, seed=1)),
+        ("gwr authors-code", GWRReplay, lambda: GWRReplay(3, 2, variant="authors-code", seed=1)),
         ("fifo", FIFOReplay, lambda: FIFOReplay(3, 2, capacity=40, seed=1)),
         ("compact fifo", FIFOReplay, lambda: FIFOReplay(3, 2, capacity=40, compact=True, seed=1)),
         ("reservoir", ReservoirReplay, lambda: ReservoirReplay(3, 2, capacity=30, seed=1)),
@@ -556,8 +557,8 @@ def _mutated(data: bytes, mutation: tuple) -> bytes:
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(base=st.sampled_from(["gwr", "gwr edge-count, removal", "gwr float16", "fifo", "compact fifo",
-                             "reservoir", "gwr format 1"]), mutation=mutations)  # fmt: skip
+@given(base=st.sampled_from(["gwr", "gwr edge-count, removal", "gwr float16", "gwr authors-code", "fifo",
+                             "compact fifo", "reservoir", "gwr format 1"]), mutation=mutations)  # fmt: skip
 def test_a_mutated_file_loads_into_a_sound_memory_or_is_refused(base, mutation, tmp_path_factory, warm):
     if not _BASES:
         _BASES.update(_bases(tmp_path_factory.mktemp("bases")))

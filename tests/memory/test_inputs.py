@@ -284,7 +284,7 @@ def test_a_chain_id_the_file_cannot_hold_is_refused_and_changes_nothing(tmp_path
 @pytest.mark.parametrize("cls", MEMORIES)
 @pytest.mark.parametrize("dims", [(2**16 + 1, 2), (3, 2**16 + 1)])
 def test_dimensions_beyond_the_limit_are_refused(cls, dims):
-    with pytest.raises(ValueError, match=r"_dim must be an integer from 1 to 65,536"):
+    with pytest.raises(ValueError, match=r"_dim must be at most 65,536 \(2\*\*16\)"):
         cls(*dims, capacity=10) if cls is ReservoirReplay else cls(*dims)
 
 

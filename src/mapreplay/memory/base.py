@@ -165,8 +165,10 @@ def check_batch_size(batch_size: Any) -> int:
 
 
 def check_dim(name: str, value: Any) -> int:
-    if not _integer(value) or not 1 <= value <= MAX_DIM:
-        raise ValueError(f"{name} must be an integer from 1 to {MAX_DIM:,} (2**16); got {value!r}")
+    if not _integer(value) or value < 1:
+        raise ValueError(f"{name} must be a positive integer; got {value!r}")
+    if value > MAX_DIM:
+        raise ValueError(f"{name} must be at most {MAX_DIM:,} (2**16); got {value!r}")
     return int(value)
 
 
