@@ -49,7 +49,7 @@ def exact_search(mem, queries):
     for q in queries:
         T = np.concatenate([q[None], np.zeros((mem.K, mem.state_dim))]).astype(np.float64)
         nodes = mem._nodes()
-        assert mem.cells.search(T, nodes, mem.alpha) == brute_force(T, *nodes, mem.alpha, len(mem))
+        assert mem.cells.search(T, nodes, mem.alpha)[:3] == brute_force(T, *nodes, mem.alpha, len(mem))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -164,7 +164,7 @@ class GWRReplay:
         self._trans_src = np.zeros(_FIRST_CAPACITY if p["sampling"] == "edge-count" else 0, np.int32)
         self._n_trans = 0  # linked transitions (= sum of T^C)
         self._chains: dict[int, _Chain] = {}
-        self._nearest = 0  # the last BMU's search cell (where a node inserted for it goes)
+        self._nearest = 0  # the cell nearest the last input (where a node inserted for it goes)
         self._nodes_cache: tuple | None = None
         # Algorithm 2 line 1: start with two random nodes (uniform [0, 1)^d, as the authors' code)
         for _ in range(2):
@@ -440,14 +440,13 @@ class GWRReplay:
 
     def _bmus(self, target: np.ndarray) -> tuple[int, int, float]:
         """Exact BMU and second BMU (ties to the lower index), and the BMU's distance; also
-        notes the BMU's search cell, where a node inserted for this input goes
+        notes the search cell whose position centre is nearest, where a node inserted for this
+        input goes
         (:mod:`mapreplay.memory.search` says how, and why it is exact)."""
         T = target.astype(np.float64)
-        if self.n < self._brute_below:
+        b, s, dist, self._nearest = self.cells.search(T, self._nodes(), self.alpha)
+        if self.n < self._brute_below:  # tests compare the two
             b, s, dist = brute_force(T, *self._nodes(), self.alpha, self.n)
-        else:
-            b, s, dist = self.cells.search(T, self._nodes(), self.alpha)
-        self._nearest = int(self.cells.cell_of[b])  # a node inserted for this input joins b's cell
         return b, s, dist
 
     # =========================================================================================
@@ -489,7 +488,7 @@ class GWRReplay:
         nodes = self._nodes()
         for j in range(n):
             T = np.concatenate([self._w[j][None], self._ctx[j].astype(np.float32)]).astype(np.float64)
-            cell = int(self.cells.cell_of[self.cells.search(T, nodes, self.alpha)[0]]) if j else 0
+            cell = int(self.cells.search(T, nodes, self.alpha)[3]) if j else 0
             self.cells.insert(j, cell, nodes, self.alpha, j + 1)
 
     def _out_count(self, j: int) -> int:

@@ -98,13 +98,21 @@ def _visit(c, T, w, ctx32, ctx16, half, alpha, head, nxt, best):
     """Measure the members of cell c against the running top two ``best`` = [b1, b2, d1, d2]."""
     j = head[c]
     while j >= 0:
-        dist = node_dist(T, w, ctx32, ctx16, half, alpha, j, best[3])
-        b1, b2, d1, d2 = int(best[0]), int(best[1]), best[2], best[3]
-        if dist < d1 or (dist == d1 and j < b1):
-            best[0], best[1], best[2], best[3] = j, b1, dist, d1
-        elif dist < d2 or (dist == d2 and j < b2):
-            best[1], best[3] = j, dist
+        _consider(j, T, w, ctx32, ctx16, half, alpha, best)
         j = nxt[j]
+
+
+@numba.njit(cache=True)
+def _consider(j, T, w, ctx32, ctx16, half, alpha, best):
+    """Node j against the running top two ``best`` = [b1, b2, d1, d2] (each node at most once)."""
+    if j == best[0] or j == best[1]:
+        return
+    dist = node_dist(T, w, ctx32, ctx16, half, alpha, j, best[3])
+    b1, b2, d1, d2 = int(best[0]), int(best[1]), best[2], best[3]
+    if dist < d1 or (dist == d1 and j < b1):
+        best[0], best[1], best[2], best[3] = j, b1, dist, d1
+    elif dist < d2 or (dist == d2 and j < b2):
+        best[1], best[3] = j, dist
 
 
 @numba.njit(cache=True)
@@ -125,30 +133,37 @@ def _cell_bound(T, centres, radii, alpha, c, first_block):
 
 @numba.njit(cache=True)
 def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_cells):
-    """See the module docstring. Returns (b, s, dist_b).
+    """See the module docstring. Returns (b, s, dist_b, the cell whose position centre is
+    nearest the input: a node inserted for it joins that cell, so cells gather nearby nodes
+    rather than stretches of one trajectory).
 
-    First pass: every cell's bound from its position block alone (d operations a cell); the
-    cell with the lowest is measured first. Second pass: a cell whose position bound does not
-    already exceed the second best gets its context blocks' bound added, and is measured if
-    the whole bound does not exceed it either (the second best only falls, so a cell ruled out
-    stays out)."""
+    Every cell's bound from its position block alone (d operations a cell); then the cells in
+    order of that bound, until one exceeds the second best found so far (the second best only
+    falls, so every later cell is ruled out too). A cell reached before that gets its context
+    blocks' bound added, and is measured only if the whole bound does not exceed the second
+    best either."""
+    K1, d = T.shape
     lb0 = np.empty(n_cells)
-    first, first_lb = 0, math.inf
+    nearest, nearest_e = 0, math.inf
     for c in range(n_cells):
-        lb0[c] = _cell_bound(T, centres, radii, alpha, c, 0) * (1.0 - _WIDEN)
-        if lb0[c] < first_lb:
-            first, first_lb = c, lb0[c]
+        s = 0.0
+        for i in range(d):
+            diff = T[0, i] - centres[c, 0, i]
+            s += diff * diff
+        e = math.sqrt(s)
+        if e < nearest_e:  # the cell whose position centre is nearest: where a new node goes
+            nearest, nearest_e = c, e
+        lb0[c] = alpha[0] * (e - radii[c, 0]) * (1.0 - _WIDEN) if e > radii[c, 0] else 0.0
     best = np.array([-1.0, -1.0, math.inf, math.inf])
-    _visit(first, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
-    for c in range(n_cells):
-        if c == first or lb0[c] > best[3]:
-            continue
+    for c in np.argsort(lb0):  # nearest bound first, so the second best falls fast
+        if lb0[c] > best[3]:
+            break  # every later cell's bound is at least as large
         if T.shape[0] > 1:
             lb = (lb0[c] / (1.0 - _WIDEN) + _cell_bound(T, centres, radii, alpha, c, 1)) * (1.0 - _WIDEN)
             if lb > best[3]:
                 continue
         _visit(c, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
-    return int(best[0]), int(best[1]), best[2]
+    return int(best[0]), int(best[1]), best[2], nearest
 
 
 @numba.njit(cache=True)
@@ -392,7 +407,7 @@ class CellIndex:
             self.nxt[prev] = r
         self.nxt[r], self.cell_of[r] = self.nxt[last], c
 
-    def search(self, T: np.ndarray, nodes: tuple, alpha: np.ndarray) -> tuple[int, int, float]:
+    def search(self, T: np.ndarray, nodes: tuple, alpha: np.ndarray) -> tuple[int, int, float, int]:
         w, ctx32, ctx16, half = nodes
         return search_cells(T, w, ctx32, ctx16, half, alpha, self.centres, self.radii, self.head, self.nxt,
                             self.n_cells)  # fmt: skip
