@@ -56,12 +56,10 @@ import math
 import os
 import re
 import shutil
-import signal
 import sys
-import threading
 import time
 import tomllib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -80,6 +78,7 @@ from mapreplay.results import (
     setting_of,
     write_json_atomic,
 )
+from mapreplay.sweep_local import LocalBackend, Outcome
 
 DEFAULT_RUNNER = "mapreplay.sweep:run_train"
 DEFAULT_STORAGE = "sweeps"
@@ -451,21 +450,9 @@ def _load_runner(spec: str) -> Callable[[dict[str, Any], str], Any]:
 
 def execute_trial(payload: dict[str, Any]) -> dict[str, Any]:
     """Run one trial to its end and return its final figures. ``payload``: ``config``,
-    ``run_dir``, ``meta`` and ``runner`` (``module:function``, called ``fn(config, run_dir)``)."""
+    ``run_dir``, ``meta`` (written as ``sweep.json``; ``None``: none, as for ``mapreplay
+    compare``'s runs) and ``runner`` (``module:function``, called ``fn(config, run_dir)``)."""
     run_dir = Path(payload["run_dir"])
-    _IN_TRIAL["now"] = True
-    try:
-        return _execute_trial(payload, run_dir)
-    finally:
-        _IN_TRIAL["now"] = False
-
-
-# a local worker's parent-watch waits for its trial to stop (a plain dict: Ray pickles this
-# module's functions with their globals when it runs as __main__)
-_IN_TRIAL = {"now": False}
-
-
-def _execute_trial(payload: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     if not is_complete(run_dir):
         try:
             import torch
@@ -474,11 +461,12 @@ def _execute_trial(payload: dict[str, Any], run_dir: Path) -> dict[str, Any]:
         except ImportError:  # pragma: no cover - torch is a dependency
             pass
         run_dir.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(run_dir / SWEEP_META_FILE, payload["meta"])
+        if payload["meta"] is not None:
+            write_json_atomic(run_dir / SWEEP_META_FILE, payload["meta"])
         _load_runner(payload["runner"])(payload["config"], str(run_dir))
         if not is_complete(run_dir):
             raise RuntimeError(f"{run_dir}: the runner returned but the run is not finished")
-    elif not (run_dir / SWEEP_META_FILE).exists():
+    elif payload["meta"] is not None and not (run_dir / SWEEP_META_FILE).exists():
         write_json_atomic(run_dir / SWEEP_META_FILE, payload["meta"])
     rows = load_run(run_dir).rows
     last = rows[-1] if rows else {}
@@ -500,13 +488,6 @@ def _ray_trial(params: dict[str, Any], payloads: dict[str, dict[str, Any]]) -> N
 
 # ---------------------------------------------------------------------------------------------
 # backends
-
-
-@dataclass
-class Outcome:
-    ran: list[str] = field(default_factory=list)
-    failed: dict[str, str] = field(default_factory=dict)
-    interrupted: bool = False
 
 
 def ray_temp_dir(results: Path, pid: int | None = None) -> Path:
@@ -611,89 +592,6 @@ def _trial_name(trial_id: str) -> str:
     return trial_id.replace("/", "__")
 
 
-class LocalBackend:
-    """No Ray: trials one after another here, or ``num_cpus`` at a time in spawned processes."""
-
-    def __init__(self, num_cpus: int | None):
-        self.num_cpus = num_cpus or 1
-
-    def __enter__(self) -> LocalBackend:
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        pass
-
-    def run(self, sweep: Sweep, payloads: list[dict[str, Any]], phase: int) -> Outcome:
-        out = Outcome()
-        if self.num_cpus == 1:
-            for p in payloads:
-                try:
-                    execute_trial(p)
-                    out.ran.append(p["id"])
-                except KeyboardInterrupt:
-                    out.interrupted = True
-                    break
-                except Exception as exc:  # noqa: BLE001 - reported with the others
-                    out.failed[p["id"]] = f"{type(exc).__name__}: {exc}".splitlines()[0]
-            return out
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        ctx = mp.get_context("spawn")
-        pool = ProcessPoolExecutor(self.num_cpus, mp_context=ctx, initializer=_watch_parent,
-                                   initargs=(os.getpid(),))  # fmt: skip
-        with _sigterm_as_interrupt(), pool:
-            futures = {pool.submit(execute_trial, p): p["id"] for p in payloads}
-            try:
-                for fut, tid in futures.items():
-                    try:
-                        fut.result()
-                        out.ran.append(tid)
-                    except Exception as exc:  # noqa: BLE001
-                        out.failed[tid] = f"{type(exc).__name__}: {exc}".splitlines()[0]
-            except KeyboardInterrupt:
-                out.interrupted = True
-                # a Ctrl-C at a terminal reached the workers too; a signal sent to this process
-                # alone did not: pass it on, so that every running trial checkpoints and stops
-                for proc in list(getattr(pool, "_processes", {}).values()):
-                    with contextlib.suppress(OSError):
-                        os.kill(proc.pid, signal.SIGTERM)
-                pool.shutdown(wait=True, cancel_futures=True)
-        return out
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM to the sweep is a Ctrl-C: its trials checkpoint and stop, none goes on alone."""
-
-    def handle(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.signal(signal.SIGTERM, handle)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
-
-
-def _watch_parent(parent: int, every_s: float = 1.0) -> None:
-    """In a local worker: when the sweep process is gone (killed with SIGKILL, say), SIGTERM this
-    worker, so that its trial checkpoints and stops instead of training on unwatched."""
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(every_s)
-        os.kill(os.getpid(), signal.SIGTERM)  # kills an idle worker; a trial checkpoints first
-        while _IN_TRIAL["now"]:
-            time.sleep(0.1)
-        os._exit(1)  # nothing left to report to: leave, rather than wait for work that never comes
-
-    threading.Thread(target=watch, name="mapreplay-watch-parent", daemon=True).start()
-
-
 # ---------------------------------------------------------------------------------------------
 # the sweep
 
@@ -724,6 +622,11 @@ def _resume_note(run_dir: Path) -> str:
     if ckpt:
         return f"continues from {ckpt}"
     return f"starts again: no checkpoint (had logged step {last_timestep(run_dir)})"
+
+
+def trial_payload(t: Trial, meta: dict[str, Any] | None, runner: str = DEFAULT_RUNNER) -> dict[str, Any]:
+    """What a backend hands :func:`execute_trial` for trial ``t``."""
+    return {"id": t.id, "config": t.config, "run_dir": str(t.run_dir), "meta": meta, "runner": runner}
 
 
 def run_sweep(
@@ -766,16 +669,7 @@ def run_sweep(
                 log(f"  phase {phase}: {t.id} ({state}){cap}")
             if dry_run or not todo:
                 continue
-            payloads = [
-                {
-                    "id": t.id,
-                    "config": t.config,
-                    "run_dir": str(t.run_dir),
-                    "meta": trial_meta(sweep, t),
-                    "runner": runner,
-                }
-                for t in todo
-            ]
+            payloads = [trial_payload(t, trial_meta(sweep, t), runner) for t in todo]
             out = backend.run(sweep, payloads, phase)
             report.ran += out.ran
             report.failed.update(out.failed)
