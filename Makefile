@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml Makefile
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	# torch first, pinned: a bare `torch` requirement would pull a multi-GB CUDA build.
 	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e ".[dev,sweep,sb3]"
+	$(BIN)/python -m pip install --quiet -e ".[dev,sweep,sb3,tensorboard]"
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -32,7 +32,7 @@ GWR_KEYS = (
 )
 
 # fields that only say how a run is shown or stored, not what it computes
-NON_RESULT_KEYS = ("runs_dir", "run_name", "progress", "checkpoint_every")
+NON_RESULT_KEYS = ("runs_dir", "run_name", "progress", "checkpoint_every", "tensorboard")
 
 
 @dataclass
@@ -125,6 +125,8 @@ class TrainConfig:
     """torch.set_num_threads for this run (1: two runs side by side beat one 2-thread run)."""
     progress: bool = True
     """Show a progress bar."""
+    tensorboard: bool = False
+    """Also write every metrics.csv column to TensorBoard event files in the run folder."""
 
     # ----------------------------------------------------------------------------------------
 
@@ -172,6 +174,10 @@ class TrainConfig:
 
             if importlib.util.find_spec("stable_baselines3") is None:
                 raise ValueError(f"agent {self.agent} needs Stable-Baselines3: pip install 'mapreplay[sb3]'")
+        if self.tensorboard:
+            from mapreplay.tensorboard_log import require_tensorboard
+
+            require_tensorboard()
         _in_range("discount", self.discount, 0.0, 1.0)
         _in_range("tau", self.tau, 0.0, 1.0, low_open=True)
         _in_range("expl_noise", self.expl_noise, 0.0, math.inf)

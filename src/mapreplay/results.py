@@ -188,8 +188,8 @@ def _matched(match: dict[str, Any]) -> str:
 # Settings that say how a run is executed or named, not what it computes: runs that differ only in
 # these are seeds of the same setting.
 NOT_A_SETTING = {
-    "seed", "runs_dir", "run_name", "progress", "torch_threads", "checkpoint_every", "versions",
-    "version", "mapreplay_version", "torch_version", "numpy_version", "gymnasium_version",
+    "seed", "runs_dir", "run_name", "progress", "torch_threads", "checkpoint_every", "tensorboard",
+    "versions", "version", "mapreplay_version", "torch_version", "numpy_version", "gymnasium_version",
     "mujoco_version", "python_version", "git_commit", "started", "host", "hostname",
 }  # fmt: skip
 

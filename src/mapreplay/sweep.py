@@ -88,7 +88,7 @@ PER_SEED = "per-seed"
 # settings the sweep decides: where each run goes, how it runs
 SWEEP_OWNED = ("seed", "runs_dir", "run_name")
 # settings that may differ between a finished run and the sweep that would run it again
-PLUMBING = {"runs_dir", "run_name", "progress", "checkpoint_every", "torch_threads"}
+PLUMBING = {"runs_dir", "run_name", "progress", "checkpoint_every", "torch_threads", "tensorboard"}
 _NAME = re.compile(r"^[A-Za-z0-9._-]+$")
 # Ray's socket paths: {temp}/session_YYYY-MM-DD_HH-MM-SS_ffffff_PID/sockets/plasma_store must
 # stay under 107 characters (AF_UNIX)

@@ -57,6 +57,7 @@ from mapreplay.diversity import batch_diversity
 from mapreplay.envs.switching import TASKS, current_task, is_task_switching, restore_steps
 from mapreplay.results import env_slug
 from mapreplay.runlock import LOCK_FILE, RunLockedError, run_lock
+from mapreplay.tensorboard_log import tensorboard_log
 from mapreplay.threads import limit_threads
 
 METRIC_COLUMNS = (
@@ -390,7 +391,9 @@ class _Run:
                     self.log(f"resuming {self.run_dir} from the start (it has no checkpoint)")
             else:
                 self._fresh_start()
-            self._loop()
+            with tensorboard_log(self.cfg.tensorboard, self.run_dir, self.columns,
+                                 self.rows if self.resume else None) as self.tb:
+                self._loop()
         finally:
             self.env.close()
             self.eval_env.close()
@@ -550,6 +553,7 @@ class _Run:
         self.last_eval = mean
         with open(self.run_dir / METRICS_FILE, "a", newline="") as fh:
             csv.writer(fh).writerow([_fmt(row[c]) for c in self.columns])
+        self.tb.write(row)  # --tensorboard: the row's scalars; otherwise nothing
 
     def _write_metrics(self) -> None:
         """``metrics.csv`` as ``self.rows`` say, atomically (a temporary file, then a rename)."""
