@@ -23,7 +23,6 @@ Standard deviations are over seeds, population form (``ddof=0``, as ``numpy.std`
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from collections import defaultdict
@@ -526,22 +525,10 @@ def make_report(results_dir: str | Path, out: str | Path | None = None,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="mapreplay plot",
-        description="Figures 2-4, Tables 2-4 and a per-environment table from run folders.",
-    )
-    p.add_argument("results_dir", type=Path, help="a sweep's results folder, or any folder of runs")
-    p.add_argument("--out", type=Path, default=None, help="where to write (default RESULTS_DIR/plots)")
-    args = p.parse_args(list(argv) if argv is not None else None)
-    try:
-        files = make_report(args.results_dir, args.out)
-    except FileNotFoundError as exc:
-        print(f"mapreplay plot: {exc}", file=sys.stderr)
-        return 1
-    print(f"wrote {len(files)} files to {files[0].parent}")
-    for f in files:
-        print(f"  {f.name}")
-    return 0
+    """``mapreplay plot``'s command line (:class:`mapreplay.cli.experiments.Plot`): its exit status."""
+    from mapreplay.cli import run_command
+
+    return run_command("plot", sys.argv[1:] if argv is None else argv)
 
 
 if __name__ == "__main__":

@@ -47,7 +47,6 @@ machine. ``--address auto`` (or ``ray://…``, ``host:port``) runs on an existin
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import dataclasses
 import hashlib
@@ -680,70 +679,11 @@ def run_sweep(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="mapreplay sweep",
-        description="Run a grid of `mapreplay train` runs on Ray Tune; rerun the same command "
-        "to resume (finished trials are skipped, unfinished ones continue from their checkpoint).",
-    )
-    p.add_argument("config", type=Path, help="a sweep file, e.g. configs/invertedpendulum_at.toml")
-    p.add_argument("--storage", type=Path, default=Path(DEFAULT_STORAGE),
-                   help="folder holding the sweeps' results (default ./sweeps); on a cluster, "
-                   "one every node sees")  # fmt: skip
-    p.add_argument("--address", default=None,
-                   help="Ray cluster to run on: auto, host:port or ray://host:port (default: a "
-                   "new local Ray of this sweep's own)")  # fmt: skip
-    p.add_argument("--num-cpus", type=int, default=None,
-                   help="trials at a time on this machine (default: all cores)")  # fmt: skip
-    p.add_argument(
-        "--local",
-        action="store_true",
-        help="no Ray: --num-cpus processes on this machine (default 1, in this one)",
-    )
-    p.add_argument("--only", nargs="+", default=[], metavar="SETTING",
-                   help="run only these settings")  # fmt: skip
-    p.add_argument("--max-failures", type=int, default=2,
-                   help="retries of a failed trial (it resumes from its checkpoint)")  # fmt: skip
-    p.add_argument("--dry-run", action="store_true", help="list what would run, run nothing")
-    p.add_argument("--ray-temp-dir", type=Path, default=None,
-                   help=f"Ray's temp dir (at most {MAX_RAY_TEMP_LEN} characters; default "
-                   "/tmp/mr-ray-<hash>)")  # fmt: skip
-    p.add_argument("--quiet", action="store_true", help="less of Ray Tune's progress output")
-    args = p.parse_args(list(argv) if argv is not None else None)
+    """``mapreplay sweep``'s command line (:class:`mapreplay.cli.experiments.Sweep`): its exit
+    status (0 all finished, 1 some failed or wait, 2 bad arguments or sweep file, 130 stopped)."""
+    from mapreplay.cli import run_command
 
-    if args.address and args.num_cpus:
-        p.error("--num-cpus is for a local Ray; a cluster has the CPUs it has")
-    if args.address and args.local:
-        p.error("--local runs without Ray; drop --address")
-    try:
-        sweep = load_sweep(args.config, args.storage)
-        backend: RayBackend | LocalBackend
-        if args.local:
-            backend = LocalBackend(args.num_cpus)
-        else:
-            temp = (args.ray_temp_dir or ray_temp_dir(sweep.results)).absolute()
-            backend = RayBackend(args.address, args.num_cpus, temp, args.max_failures,
-                                 0 if args.quiet else 1)  # fmt: skip
-        report = run_sweep(sweep, backend, only=args.only, dry_run=args.dry_run)
-    except SweepError as exc:
-        print(f"mapreplay sweep: {exc}", file=sys.stderr)
-        return 2
-    print(
-        f"sweep {sweep.name}: {report.total} trials; {len(report.done_before)} were finished, "
-        f"{len(report.ran)} ran now, {len(report.failed)} failed, {len(report.waiting)} waiting"
-        + (" (dry run)" if args.dry_run else "")
-    )
-    for tid, why in report.failed.items():
-        print(f"  failed: {tid}: {why}", file=sys.stderr)
-    for tid, why in report.waiting.items():
-        print(f"  waiting: {tid}: {why}", file=sys.stderr)
-    if args.dry_run:
-        return 0
-    if report.interrupted:
-        print("interrupted: run the same command again to resume", file=sys.stderr)
-        return 130
-    if report.ok:
-        print(f"results: {sweep.results}  (mapreplay plot {sweep.results})")
-    return 0 if report.ok else 1
+    return run_command("sweep", sys.argv[1:] if argv is None else argv)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,242 @@
+"""``mapreplay train`` (Algorithm 1, or ``--resume`` a run) and ``mapreplay compare`` (GWR-R and
+FIFO side by side, through the sweep's local backend)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import tyro
+
+from mapreplay.cli._args import UsageError, parse
+from mapreplay.cli.tools import mb
+from mapreplay.config import TrainConfig
+
+EXIT_INTERRUPTED = 130
+COMPARED: tuple[Literal["gwr", "fifo"], ...] = ("gwr", "fifo")
+
+
+def parse_train_args(args: Sequence[str], prog: str = "mapreplay train") -> TrainConfig:
+    """A validated :class:`TrainConfig` from flags; ``UsageError`` with one line otherwise.
+    ``--help`` prints the help and exits 0."""
+    cfg, _ = parse(TrainConfig, args, prog)
+    return _validated(cfg)
+
+
+def _validated(cfg: TrainConfig) -> TrainConfig:
+    try:
+        return cfg.validate()
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _config(cmd: TrainConfig) -> TrainConfig:
+    """The :class:`TrainConfig` of a command that extends it."""
+    return TrainConfig(**{f.name: getattr(cmd, f.name) for f in dataclasses.fields(TrainConfig)})
+
+
+@dataclass
+class Train(TrainConfig):
+    """Train DDPG from GWR-R, the FIFO baseline or reservoir replay: Algorithm 1 of Hafez et al.
+    2023 with the settings of its Table 1 (the defaults); or --resume a run."""
+
+    resume: Annotated[str | None, tyro.conf.arg(metavar="RUN_DIR")] = None
+    """Continue the run in this folder from its latest checkpoint, with its own settings (only
+    --progress / --no-progress may be given with it)."""
+
+    @staticmethod
+    def prepare(args: Sequence[str]) -> tuple[list[str], list[str]]:
+        for i, a in enumerate(args):
+            if a == "--resume" and (i + 1 == len(args) or args[i + 1].startswith("--")):
+                raise UsageError("--resume needs a run folder: --resume RUN_DIR")
+        return list(args), []
+
+    def run(self, given: Mapping[str, str], rest: Sequence[str]) -> int:
+        from mapreplay.runlock import RunLockedError
+        from mapreplay.train import TrainingInterrupted, load_config, resume, train
+
+        if self.resume is None:
+            cfg = _validated(_config(self))
+            try:
+                out = train(cfg)
+            except TrainingInterrupted as exc:
+                return _interrupted(exc)
+            except (ValueError, RunLockedError) as exc:
+                raise UsageError(str(exc)) from None
+            print_summary(out)
+            return 0
+        for field, flag in given.items():
+            if field not in ("resume", "progress"):
+                raise UsageError(
+                    f"--resume continues a run with its own settings; {flag!r} cannot be given with it")
+        try:
+            load_config(self.resume)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        try:  # "resuming ..." once the run folder has been checked: an error is the only line
+            out = resume(self.resume, progress=self.progress if "progress" in given else None,
+                         log=lambda msg: print(f"mapreplay: {msg}", file=sys.stderr, flush=True))
+        except TrainingInterrupted as exc:
+            return _interrupted(exc)
+        except (ValueError, RunLockedError) as exc:  # a damaged run folder; one being trained
+            raise UsageError(str(exc)) from None
+        print_summary(out)
+        return 0
+
+
+def _interrupted(exc: Any) -> int:
+    print(
+        f"mapreplay: stopped at step {exc.timestep}; checkpoint saved. Continue with:\n"
+        f"  mapreplay train --resume {exc.run_dir}",
+        file=sys.stderr,
+    )
+    return EXIT_INTERRUPTED
+
+
+def print_summary(run_dir: Path) -> None:
+    path = Path(run_dir) / "summary.json"
+    if not path.exists():
+        print(f"run folder: {run_dir}")
+        return
+    try:
+        s = json.loads(path.read_text())
+        unit = "nodes" if s["memory"] == "gwr" else "rows"
+        split = ", ".join(f"{k[:-2]} {v:.0f} s" for k, v in s["time_split_s"].items())
+        lines = [
+            f"run folder:   {run_dir}",
+            f"final return: {s['final_return']:.1f}   mean over evaluations: {s['mean_return']:.1f}",
+            f"memory:       {s['memory_size']} {unit} for {s['timesteps']} transitions seen "
+            f"({100 * s['memory_size'] / max(s['timesteps'], 1):.0f} %), {mb(s['memory_bytes'])}",
+            f"wall time:    {s['wall_s']:.0f} s ({split})",
+        ]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        why = f"{type(exc).__name__}: {exc}".splitlines()[0]
+        raise UsageError(
+            f"{str(path)!r} is damaged ({why}); the run is finished, only its summary cannot be shown"
+        ) from None
+    print("\n".join(lines))
+
+
+# ------------------------------------------------------------------------------------------------
+# compare: GWR-R and FIFO side by side
+
+
+@dataclass
+class Compare(TrainConfig):
+    """The same run with GWR-R and with FIFO side by side (one process and one core each), one
+    line per evaluation of either, then both summaries with the GWR-R / FIFO ratios. Takes every
+    train flag but --memory and --run-name."""
+
+    memory: tyro.conf.Suppress[Literal["gwr", "fifo", "reservoir"]] = "gwr"
+    run_name: tyro.conf.Suppress[str | None] = None
+
+    @staticmethod
+    def prepare(args: Sequence[str]) -> tuple[list[str], list[str]]:
+        for flag, why in (("--memory", "compare runs both memories; leave out --memory"),
+                          ("--run-name", "compare names its two run folders itself; leave out --run-name")):
+            if any(a == flag or a.startswith(flag + "=") for a in args):
+                raise UsageError(why)
+        return list(args), []
+
+    def run(self, given: Mapping[str, str], rest: Sequence[str]) -> int:
+        from mapreplay.results import env_slug
+        from mapreplay.sweep import LocalBackend, Trial, trial_payload
+        from mapreplay.sweep import Sweep as Grid
+
+        cfg = _validated(_config(self))
+        stamp = int(time.time())
+        names = {m: f"{env_slug(cfg.env)}__{m}__{cfg.seed}__{stamp}" for m in COMPARED}
+        dirs = {m: Path(cfg.runs_dir) / n for m, n in names.items()}
+        trials = [Trial(m, cfg.env, cfg.seed, dataclasses.replace(cfg, memory=m, run_name=names[m],
+                                                                  progress=False).to_dict(), dirs[m])
+                  for m in COMPARED]
+        print(
+            f"mapreplay compare: {cfg.env}, {cfg.max_timesteps} steps, seed {cfg.seed}, "
+            f"a_T {cfg.activation_threshold}; runs in {cfg.runs_dir}/",
+            flush=True,
+        )
+        t0 = time.perf_counter()
+        seen = dict.fromkeys(COMPARED, 0)
+
+        def echo() -> None:
+            for m in COMPARED:
+                seen[m] = _echo_new_rows(m, dirs[m], seen[m], t0)
+
+        with LocalBackend(len(trials), on_wait=echo) as backend:  # one process and core each
+            out = backend.run(Grid("compare", Path(cfg.runs_dir), trials), [
+                trial_payload(t, meta=None) for t in trials], phase=1)  # fmt: skip
+        echo()
+        if out.interrupted:
+            print("mapreplay: compare stopped; each run saved a checkpoint. Continue with:",
+                  file=sys.stderr)
+            for d in dirs.values():
+                print(f"  mapreplay train --resume {d}", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        if out.failed:
+            print("mapreplay: error: " + "; ".join(
+                f"the {tid.split('/')[0]} run failed ({why})" for tid, why in out.failed.items()),
+                file=sys.stderr)  # fmt: skip
+            return 1
+        print_comparison(dirs["gwr"], dirs["fifo"], time.perf_counter() - t0)
+        return 0
+
+
+def _echo_new_rows(mem: str, run_dir: Path, seen: int, t0: float) -> int:
+    path = run_dir / "metrics.csv"
+    if not path.exists():
+        return seen
+    lines = path.read_text().splitlines()[1:]
+    for line in lines[seen:]:
+        f = line.split(",")
+        if len(f) < 7:
+            return seen  # a row being written
+        unit = "nodes" if mem == "gwr" else "rows"
+        print(
+            f"[{time.perf_counter() - t0:5.0f} s] {mem:4s} step {int(f[0]):7d}  return "
+            f"{float(f[1]):7.1f}  memory {int(f[3]):7d} {unit:5s} {mb(float(f[4])):>10s}",
+            flush=True,
+        )
+        seen += 1
+    return seen
+
+
+def print_comparison(gwr_dir: Path, fifo_dir: Path, elapsed: float | None = None) -> None:
+    """The side-by-side summary of a GWR-R and a FIFO run with the GWR-R / FIFO ratios."""
+    g = json.loads((Path(gwr_dir) / "summary.json").read_text())
+    f = json.loads((Path(fifo_dir) / "summary.json").read_text())
+
+    def ratio(a: float, b: float) -> str:
+        return f"{a / b:.2f}" if b else "n/a"
+
+    rows = [
+        ("final return", f"{g['final_return']:.1f}", f"{f['final_return']:.1f}",
+         ratio(g["final_return"], f["final_return"])),
+        ("mean return (all evaluations)", f"{g['mean_return']:.1f}", f"{f['mean_return']:.1f}",
+         ratio(g["mean_return"], f["mean_return"])),
+        ("memory size (nodes / rows)", str(g["memory_size"]), str(f["memory_size"]),
+         ratio(g["memory_size"], f["memory_size"])),
+        ("memory bytes", mb(g["memory_bytes"]), mb(f["memory_bytes"]),
+         ratio(g["memory_bytes"], f["memory_bytes"])),
+        ("wall time", f"{g['wall_s']:.0f} s", f"{f['wall_s']:.0f} s",
+         ratio(g["wall_s"], f["wall_s"])),
+        ("  of which memory add+sample",
+         f"{g['time_split_s']['mem_add_s'] + g['time_split_s']['mem_sample_s']:.0f} s",
+         f"{f['time_split_s']['mem_add_s'] + f['time_split_s']['mem_sample_s']:.0f} s", ""),
+    ]
+    print()
+    print(f"{g['env']}, {g['timesteps']} steps, seed {g['seed']}")
+    print(f"{'':32s}{'GWR-R':>12s}{'FIFO':>12s}{'GWR-R/FIFO':>12s}")
+    for name, a, b, r in rows:
+        print(f"{name:32s}{a:>12s}{b:>12s}{r:>12s}")
+    if elapsed is not None:
+        print(f"both runs side by side took {elapsed:.0f} s; run folders:")
+    print(f"  {gwr_dir}\n  {fifo_dir}")
+
+
+COMMANDS: dict[str, Any] = {"train": Train, "compare": Compare}
