@@ -180,7 +180,7 @@ def make_agent(cfg: TrainConfig, state_dim: int, action_dim: int, low: Any, high
             critic_weight_decay=cfg.critic_weight_decay,
         )
     if cfg.agent.startswith("sb3-"):  # issue 5: SB3's learner, this loop, memory and run folder
-        from mapreplay.integrations.sb3 import SB3Agent
+        from mapreplay.integrations.sb3_agent import SB3Agent
 
         return SB3Agent(cfg.agent, state_dim, action_dim, low, high, seed=cfg.seed,
                         discount=cfg.discount, tau=cfg.tau)
