@@ -45,13 +45,31 @@ except ImportError as exc:  # the sb3 extra is optional
 from mapreplay.memory.gwr import GWRReplay
 
 __all__ = ["ALGOS", "GWR_KEYWORDS", "GWRReplayBuffer", "SB3Agent", "StepCallback",  # noqa: F822
-           "algo_class", "load_replay_buffer", "load_sb3", "make_sb3_model", "memory_stats", "save_sb3"]
+           "UnknownKeywordError", "algo_class", "load_replay_buffer", "load_sb3", "make_sb3_model",
+           "memory_stats", "save_sb3"]
 
 # the GWRReplay keywords the buffer accepts (its keyword-only parameters, seed included)
 GWR_KEYWORDS: tuple[str, ...] = tuple(
     name for name, p in inspect.signature(GWRReplay.__init__).parameters.items()
     if p.kind is inspect.Parameter.KEYWORD_ONLY
 )
+
+# ReplayBuffer's row arrays: the map has none
+ROW_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+class UnknownKeywordError(TypeError, ValueError):
+    """A keyword ``GWRReplayBuffer`` does not take: a ``TypeError``, as Python's and SB3's own
+    buffers raise for one (SB3's tests expect it), and a ``ValueError``, as this buffer raised."""
+
+
+def _no_rows(name: str) -> property:
+    def get(self: Any) -> Any:
+        raise AttributeError(
+            f"GWRReplayBuffer has no .{name}: the map keeps no rows of transitions; they are in "
+            f".memory (a GWRReplay: its nodes, temporal edges and sample())")
+
+    return property(get, doc="Not kept: reading it raises AttributeError (see ``memory``).")
 
 
 class GWRReplayBuffer(ReplayBuffer):
@@ -76,7 +94,12 @@ class GWRReplayBuffer(ReplayBuffer):
     - ``size()`` is the number of transitions linked into the map (0: nothing to sample yet);
       ``len(buffer.memory)`` is the number of nodes, the paper's memory size. ``pos`` counts
       ``add`` calls (vectorised steps); ``full`` stays ``False``.
+    - ``observations``, ``actions``, ``rewards``, ``dones``, ``timeouts`` (and
+      ``next_observations``) raise ``AttributeError``: there are no rows, only the map.
+    - A keyword it does not take raises :class:`UnknownKeywordError` (a ``TypeError``).
     """
+
+    observations, next_observations, actions, rewards, dones, timeouts = map(_no_rows, ROW_ARRAYS)
 
     def __init__(
         self,
@@ -98,8 +121,8 @@ class GWRReplayBuffer(ReplayBuffer):
             raise ValueError(f"n_envs must be a positive integer; got {n_envs!r}")
         unknown = sorted(set(gwr_kwargs) - set(GWR_KEYWORDS))
         if unknown:
-            raise ValueError(f"unknown GWRReplayBuffer keyword(s) {', '.join(unknown)}; "
-                             f"the GWR-R keywords are {', '.join(GWR_KEYWORDS)}")
+            raise UnknownKeywordError(f"unknown GWRReplayBuffer keyword(s) {', '.join(unknown)}; "
+                                      f"the GWR-R keywords are {', '.join(GWR_KEYWORDS)}")
         # BaseBuffer only: ReplayBuffer.__init__ would allocate buffer_size rows per field
         super(ReplayBuffer, self).__init__(buffer_size, observation_space, action_space,
                                            device, n_envs=int(n_envs))
@@ -306,8 +329,7 @@ def memory_stats(model: OffPolicyAlgorithm) -> tuple[int, int]:
         return 0, 0
     if isinstance(buf, GWRReplayBuffer):
         return len(buf.memory), buf.nbytes
-    arrays = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
-    nbytes = sum(getattr(buf, k).nbytes for k in arrays if hasattr(buf, k))
+    nbytes = sum(getattr(buf, k).nbytes for k in ROW_ARRAYS if hasattr(buf, k))
     return buf.size() * buf.n_envs, nbytes
 
 
