@@ -242,8 +242,6 @@ def _check_gwr(cfg: TrainConfig) -> None:
         GWRReplay(1, 1, seed=0, **cfg.gwr_kwargs())
     except ValueError as exc:
         raise ValueError(str(exc).splitlines()[0] if str(exc) else "invalid GWR-R setting") from exc
-    except NotImplementedError:  # placeholder before the map landed
-        pass
 
 
 def env_spaces(env_id: str) -> tuple[int, int]:

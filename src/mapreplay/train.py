@@ -164,7 +164,7 @@ def read_metrics(run_dir: str | os.PathLike[str]) -> list[dict[str, float]]:
 
 
 def make_agent(cfg: TrainConfig, state_dim: int, action_dim: int, low: Any, high: Any) -> Any:
-    """The learner ``cfg.agent`` names. Dispatch point for issue 5's SB3 agents."""
+    """The learner ``cfg.agent`` names: the paper's DDPG, or an SB3 learner (``sb3-*``)."""
     if cfg.agent == "ddpg":
         from mapreplay.agents import DDPG
 
@@ -179,7 +179,7 @@ def make_agent(cfg: TrainConfig, state_dim: int, action_dim: int, low: Any, high
             critic_lr=cfg.critic_lr,
             critic_weight_decay=cfg.critic_weight_decay,
         )
-    if cfg.agent.startswith("sb3-"):  # issue 5: SB3's learner, this loop, memory and run folder
+    if cfg.agent.startswith("sb3-"):  # SB3's learner in this loop, memory and run folder
         from mapreplay.integrations.sb3_agent import SB3Agent
 
         return SB3Agent(cfg.agent, state_dim, action_dim, low, high, seed=cfg.seed,
@@ -440,7 +440,7 @@ class _Run:
                     next_state, reward, terminated, truncated, _ = env.step(action)
                 self.episode_actions.append(action)
                 # line 9: the memory's done is `terminated`; a time-limit truncation only ends
-                # the episode (the notes, "Episode boundaries"; SB3 buffers.py on timeouts)
+                # the episode (docs/algorithm.md, "episode boundaries"; SB3 buffers.py on timeouts)
                 with timer("mem_add_s"):
                     memory.add(self.state, action, next_state, float(reward), float(terminated))
                 if t >= cfg.start_timesteps:  # lines 10-13: one gradient step per env step
