@@ -47,7 +47,6 @@ machine. ``--address auto`` (or ``ray://…``, ``host:port``) runs on an existin
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import dataclasses
 import hashlib
@@ -56,12 +55,10 @@ import math
 import os
 import re
 import shutil
-import signal
 import sys
-import threading
 import time
 import tomllib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -80,6 +77,7 @@ from mapreplay.results import (
     setting_of,
     write_json_atomic,
 )
+from mapreplay.sweep_local import LocalBackend, Outcome
 
 DEFAULT_RUNNER = "mapreplay.sweep:run_train"
 DEFAULT_STORAGE = "sweeps"
@@ -89,7 +87,7 @@ PER_SEED = "per-seed"
 # settings the sweep decides: where each run goes, how it runs
 SWEEP_OWNED = ("seed", "runs_dir", "run_name")
 # settings that may differ between a finished run and the sweep that would run it again
-PLUMBING = {"runs_dir", "run_name", "progress", "checkpoint_every", "torch_threads"}
+PLUMBING = {"runs_dir", "run_name", "progress", "checkpoint_every", "torch_threads", "tensorboard"}
 _NAME = re.compile(r"^[A-Za-z0-9._-]+$")
 # Ray's socket paths: {temp}/session_YYYY-MM-DD_HH-MM-SS_ffffff_PID/sockets/plasma_store must
 # stay under 107 characters (AF_UNIX)
@@ -451,21 +449,9 @@ def _load_runner(spec: str) -> Callable[[dict[str, Any], str], Any]:
 
 def execute_trial(payload: dict[str, Any]) -> dict[str, Any]:
     """Run one trial to its end and return its final figures. ``payload``: ``config``,
-    ``run_dir``, ``meta`` and ``runner`` (``module:function``, called ``fn(config, run_dir)``)."""
+    ``run_dir``, ``meta`` (written as ``sweep.json``; ``None``: none, as for ``mapreplay
+    compare``'s runs) and ``runner`` (``module:function``, called ``fn(config, run_dir)``)."""
     run_dir = Path(payload["run_dir"])
-    _IN_TRIAL["now"] = True
-    try:
-        return _execute_trial(payload, run_dir)
-    finally:
-        _IN_TRIAL["now"] = False
-
-
-# a local worker's parent-watch waits for its trial to stop (a plain dict: Ray pickles this
-# module's functions with their globals when it runs as __main__)
-_IN_TRIAL = {"now": False}
-
-
-def _execute_trial(payload: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     if not is_complete(run_dir):
         try:
             import torch
@@ -474,11 +460,12 @@ def _execute_trial(payload: dict[str, Any], run_dir: Path) -> dict[str, Any]:
         except ImportError:  # pragma: no cover - torch is a dependency
             pass
         run_dir.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(run_dir / SWEEP_META_FILE, payload["meta"])
+        if payload["meta"] is not None:
+            write_json_atomic(run_dir / SWEEP_META_FILE, payload["meta"])
         _load_runner(payload["runner"])(payload["config"], str(run_dir))
         if not is_complete(run_dir):
             raise RuntimeError(f"{run_dir}: the runner returned but the run is not finished")
-    elif not (run_dir / SWEEP_META_FILE).exists():
+    elif payload["meta"] is not None and not (run_dir / SWEEP_META_FILE).exists():
         write_json_atomic(run_dir / SWEEP_META_FILE, payload["meta"])
     rows = load_run(run_dir).rows
     last = rows[-1] if rows else {}
@@ -500,13 +487,6 @@ def _ray_trial(params: dict[str, Any], payloads: dict[str, dict[str, Any]]) -> N
 
 # ---------------------------------------------------------------------------------------------
 # backends
-
-
-@dataclass
-class Outcome:
-    ran: list[str] = field(default_factory=list)
-    failed: dict[str, str] = field(default_factory=dict)
-    interrupted: bool = False
 
 
 def ray_temp_dir(results: Path, pid: int | None = None) -> Path:
@@ -611,89 +591,6 @@ def _trial_name(trial_id: str) -> str:
     return trial_id.replace("/", "__")
 
 
-class LocalBackend:
-    """No Ray: trials one after another here, or ``num_cpus`` at a time in spawned processes."""
-
-    def __init__(self, num_cpus: int | None):
-        self.num_cpus = num_cpus or 1
-
-    def __enter__(self) -> LocalBackend:
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        pass
-
-    def run(self, sweep: Sweep, payloads: list[dict[str, Any]], phase: int) -> Outcome:
-        out = Outcome()
-        if self.num_cpus == 1:
-            for p in payloads:
-                try:
-                    execute_trial(p)
-                    out.ran.append(p["id"])
-                except KeyboardInterrupt:
-                    out.interrupted = True
-                    break
-                except Exception as exc:  # noqa: BLE001 - reported with the others
-                    out.failed[p["id"]] = f"{type(exc).__name__}: {exc}".splitlines()[0]
-            return out
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        ctx = mp.get_context("spawn")
-        pool = ProcessPoolExecutor(self.num_cpus, mp_context=ctx, initializer=_watch_parent,
-                                   initargs=(os.getpid(),))  # fmt: skip
-        with _sigterm_as_interrupt(), pool:
-            futures = {pool.submit(execute_trial, p): p["id"] for p in payloads}
-            try:
-                for fut, tid in futures.items():
-                    try:
-                        fut.result()
-                        out.ran.append(tid)
-                    except Exception as exc:  # noqa: BLE001
-                        out.failed[tid] = f"{type(exc).__name__}: {exc}".splitlines()[0]
-            except KeyboardInterrupt:
-                out.interrupted = True
-                # a Ctrl-C at a terminal reached the workers too; a signal sent to this process
-                # alone did not: pass it on, so that every running trial checkpoints and stops
-                for proc in list(getattr(pool, "_processes", {}).values()):
-                    with contextlib.suppress(OSError):
-                        os.kill(proc.pid, signal.SIGTERM)
-                pool.shutdown(wait=True, cancel_futures=True)
-        return out
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM to the sweep is a Ctrl-C: its trials checkpoint and stop, none goes on alone."""
-
-    def handle(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.signal(signal.SIGTERM, handle)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
-
-
-def _watch_parent(parent: int, every_s: float = 1.0) -> None:
-    """In a local worker: when the sweep process is gone (killed with SIGKILL, say), SIGTERM this
-    worker, so that its trial checkpoints and stops instead of training on unwatched."""
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(every_s)
-        os.kill(os.getpid(), signal.SIGTERM)  # kills an idle worker; a trial checkpoints first
-        while _IN_TRIAL["now"]:
-            time.sleep(0.1)
-        os._exit(1)  # nothing left to report to: leave, rather than wait for work that never comes
-
-    threading.Thread(target=watch, name="mapreplay-watch-parent", daemon=True).start()
-
-
 # ---------------------------------------------------------------------------------------------
 # the sweep
 
@@ -724,6 +621,11 @@ def _resume_note(run_dir: Path) -> str:
     if ckpt:
         return f"continues from {ckpt}"
     return f"starts again: no checkpoint (had logged step {last_timestep(run_dir)})"
+
+
+def trial_payload(t: Trial, meta: dict[str, Any] | None, runner: str = DEFAULT_RUNNER) -> dict[str, Any]:
+    """What a backend hands :func:`execute_trial` for trial ``t``."""
+    return {"id": t.id, "config": t.config, "run_dir": str(t.run_dir), "meta": meta, "runner": runner}
 
 
 def run_sweep(
@@ -766,16 +668,7 @@ def run_sweep(
                 log(f"  phase {phase}: {t.id} ({state}){cap}")
             if dry_run or not todo:
                 continue
-            payloads = [
-                {
-                    "id": t.id,
-                    "config": t.config,
-                    "run_dir": str(t.run_dir),
-                    "meta": trial_meta(sweep, t),
-                    "runner": runner,
-                }
-                for t in todo
-            ]
+            payloads = [trial_payload(t, trial_meta(sweep, t), runner) for t in todo]
             out = backend.run(sweep, payloads, phase)
             report.ran += out.ran
             report.failed.update(out.failed)
@@ -786,70 +679,11 @@ def run_sweep(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="mapreplay sweep",
-        description="Run a grid of `mapreplay train` runs on Ray Tune; rerun the same command "
-        "to resume (finished trials are skipped, unfinished ones continue from their checkpoint).",
-    )
-    p.add_argument("config", type=Path, help="a sweep file, e.g. configs/invertedpendulum_at.toml")
-    p.add_argument("--storage", type=Path, default=Path(DEFAULT_STORAGE),
-                   help="folder holding the sweeps' results (default ./sweeps); on a cluster, "
-                   "one every node sees")  # fmt: skip
-    p.add_argument("--address", default=None,
-                   help="Ray cluster to run on: auto, host:port or ray://host:port (default: a "
-                   "new local Ray of this sweep's own)")  # fmt: skip
-    p.add_argument("--num-cpus", type=int, default=None,
-                   help="trials at a time on this machine (default: all cores)")  # fmt: skip
-    p.add_argument(
-        "--local",
-        action="store_true",
-        help="no Ray: --num-cpus processes on this machine (default 1, in this one)",
-    )
-    p.add_argument("--only", nargs="+", default=[], metavar="SETTING",
-                   help="run only these settings")  # fmt: skip
-    p.add_argument("--max-failures", type=int, default=2,
-                   help="retries of a failed trial (it resumes from its checkpoint)")  # fmt: skip
-    p.add_argument("--dry-run", action="store_true", help="list what would run, run nothing")
-    p.add_argument("--ray-temp-dir", type=Path, default=None,
-                   help=f"Ray's temp dir (at most {MAX_RAY_TEMP_LEN} characters; default "
-                   "/tmp/mr-ray-<hash>)")  # fmt: skip
-    p.add_argument("--quiet", action="store_true", help="less of Ray Tune's progress output")
-    args = p.parse_args(list(argv) if argv is not None else None)
+    """``mapreplay sweep``'s command line (:class:`mapreplay.cli.experiments.Sweep`): its exit
+    status (0 all finished, 1 some failed or wait, 2 bad arguments or sweep file, 130 stopped)."""
+    from mapreplay.cli import run_command
 
-    if args.address and args.num_cpus:
-        p.error("--num-cpus is for a local Ray; a cluster has the CPUs it has")
-    if args.address and args.local:
-        p.error("--local runs without Ray; drop --address")
-    try:
-        sweep = load_sweep(args.config, args.storage)
-        backend: RayBackend | LocalBackend
-        if args.local:
-            backend = LocalBackend(args.num_cpus)
-        else:
-            temp = (args.ray_temp_dir or ray_temp_dir(sweep.results)).absolute()
-            backend = RayBackend(args.address, args.num_cpus, temp, args.max_failures,
-                                 0 if args.quiet else 1)  # fmt: skip
-        report = run_sweep(sweep, backend, only=args.only, dry_run=args.dry_run)
-    except SweepError as exc:
-        print(f"mapreplay sweep: {exc}", file=sys.stderr)
-        return 2
-    print(
-        f"sweep {sweep.name}: {report.total} trials; {len(report.done_before)} were finished, "
-        f"{len(report.ran)} ran now, {len(report.failed)} failed, {len(report.waiting)} waiting"
-        + (" (dry run)" if args.dry_run else "")
-    )
-    for tid, why in report.failed.items():
-        print(f"  failed: {tid}: {why}", file=sys.stderr)
-    for tid, why in report.waiting.items():
-        print(f"  waiting: {tid}: {why}", file=sys.stderr)
-    if args.dry_run:
-        return 0
-    if report.interrupted:
-        print("interrupted: run the same command again to resume", file=sys.stderr)
-        return 130
-    if report.ok:
-        print(f"results: {sweep.results}  (mapreplay plot {sweep.results})")
-    return 0 if report.ok else 1
+    return run_command("sweep", sys.argv[1:] if argv is None else argv)
 
 
 if __name__ == "__main__":

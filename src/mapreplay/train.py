@@ -57,6 +57,7 @@ from mapreplay.diversity import batch_diversity
 from mapreplay.envs.switching import TASKS, current_task, is_task_switching, restore_steps
 from mapreplay.results import env_slug
 from mapreplay.runlock import LOCK_FILE, RunLockedError, run_lock
+from mapreplay.tensorboard_log import tensorboard_log
 from mapreplay.threads import limit_threads
 
 METRIC_COLUMNS = (
@@ -163,7 +164,7 @@ def read_metrics(run_dir: str | os.PathLike[str]) -> list[dict[str, float]]:
 
 
 def make_agent(cfg: TrainConfig, state_dim: int, action_dim: int, low: Any, high: Any) -> Any:
-    """The learner ``cfg.agent`` names. Dispatch point for issue 5's SB3 agents."""
+    """The learner ``cfg.agent`` names: the paper's DDPG, or an SB3 learner (``sb3-*``)."""
     if cfg.agent == "ddpg":
         from mapreplay.agents import DDPG
 
@@ -178,8 +179,8 @@ def make_agent(cfg: TrainConfig, state_dim: int, action_dim: int, low: Any, high
             critic_lr=cfg.critic_lr,
             critic_weight_decay=cfg.critic_weight_decay,
         )
-    if cfg.agent.startswith("sb3-"):  # issue 5: SB3's learner, this loop, memory and run folder
-        from mapreplay.integrations.sb3 import SB3Agent
+    if cfg.agent.startswith("sb3-"):  # SB3's learner in this loop, memory and run folder
+        from mapreplay.integrations.sb3_agent import SB3Agent
 
         return SB3Agent(cfg.agent, state_dim, action_dim, low, high, seed=cfg.seed,
                         discount=cfg.discount, tau=cfg.tau)
@@ -390,7 +391,9 @@ class _Run:
                     self.log(f"resuming {self.run_dir} from the start (it has no checkpoint)")
             else:
                 self._fresh_start()
-            self._loop()
+            with tensorboard_log(self.cfg.tensorboard, self.run_dir, self.columns,
+                                 self.rows if self.resume else None) as self.tb:
+                self._loop()
         finally:
             self.env.close()
             self.eval_env.close()
@@ -437,7 +440,7 @@ class _Run:
                     next_state, reward, terminated, truncated, _ = env.step(action)
                 self.episode_actions.append(action)
                 # line 9: the memory's done is `terminated`; a time-limit truncation only ends
-                # the episode (the notes, "Episode boundaries"; SB3 buffers.py on timeouts)
+                # the episode (docs/algorithm.md, "episode boundaries"; SB3 buffers.py on timeouts)
                 with timer("mem_add_s"):
                     memory.add(self.state, action, next_state, float(reward), float(terminated))
                 if t >= cfg.start_timesteps:  # lines 10-13: one gradient step per env step
@@ -550,6 +553,7 @@ class _Run:
         self.last_eval = mean
         with open(self.run_dir / METRICS_FILE, "a", newline="") as fh:
             csv.writer(fh).writerow([_fmt(row[c]) for c in self.columns])
+        self.tb.write(row)  # --tensorboard: the row's scalars; otherwise nothing
 
     def _write_metrics(self) -> None:
         """``metrics.csv`` as ``self.rows`` say, atomically (a temporary file, then a rename)."""
