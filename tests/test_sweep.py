@@ -116,7 +116,7 @@ activation_threshold = 0.9
     ("", "habituation_threshold = 1.5",
      "settings[1] (aT0.9): habituation_threshold must be in (0, 1]; got 1.5"),
     ("", 'habituation_threshold = "high"',
-     "settings[1] (aT0.9): habituation_threshold must be a finite number; got 'high'"),
+     "settings[1] (aT0.9): habituation_threshold must be a real number (an int or a float); got 'high'"),
     ('max_timesteps = "600"', "",
      "settings[0] (baseline): max_timesteps must be a positive integer; got '600'"),
     ("", "env = []", "settings[1] (aT0.9): env = [] names no environment; give an id or a list of ids"),
