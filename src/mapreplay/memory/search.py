@@ -169,17 +169,22 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_c
 @numba.njit(cache=True)
 def cover(js, w, ctx32, ctx16, half, centres, radii, cell_of):
     """Raise the radii of the cells of nodes ``js`` so that they cover the nodes as they are."""
-    K1, d = centres.shape[1], centres.shape[2]
     for j in js:
-        c = cell_of[j]
-        for k in range(K1):
-            s = 0.0
-            for i in range(d):
-                diff = _block(w, ctx32, ctx16, half, j, k, i) - centres[c, k, i]
-                s += diff * diff
-            e = math.sqrt(s) * (1.0 + _WIDEN) + 1e-300
-            if e > radii[c, k]:
-                radii[c, k] = e
+        _cover_one(j, cell_of[j], w, ctx32, ctx16, half, centres, radii)
+
+
+@numba.njit(cache=True, inline="always")
+def _cover_one(j, c, w, ctx32, ctx16, half, centres, radii):
+    """Raise cell c's radius of each block to node j's distance to its centre (widened)."""
+    K1, d = centres.shape[1], centres.shape[2]
+    for k in range(K1):
+        s = 0.0
+        for i in range(d):
+            diff = _block(w, ctx32, ctx16, half, j, k, i) - centres[c, k, i]
+            s += diff * diff
+        e = math.sqrt(s) * (1.0 + _WIDEN) + 1e-300
+        if e > radii[c, k]:
+            radii[c, k] = e
 
 
 @numba.njit(cache=True)
@@ -199,14 +204,7 @@ def remeasure(c, w, ctx32, ctx16, half, centres, radii, head, nxt, count):
     radii[c] = 0.0
     j = head[c]
     while j >= 0:
-        for k in range(K1):
-            s = 0.0
-            for i in range(d):
-                diff = _block(w, ctx32, ctx16, half, j, k, i) - centres[c, k, i]
-                s += diff * diff
-            e = math.sqrt(s) * (1.0 + _WIDEN) + 1e-300
-            if e > radii[c, k]:
-                radii[c, k] = e
+        _cover_one(j, c, w, ctx32, ctx16, half, centres, radii)
         j = nxt[j]
 
 
