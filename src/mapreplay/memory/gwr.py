@@ -3,15 +3,15 @@
 A Gamma-GWR network grows over the states it is shown: similar states merge into nodes, and
 the actions and rewards between consecutive states live on directed temporal edges. Replay
 draws a node and one of its successors. Equation numbers refer to the paper; where the paper
-is vague, ``docs/algorithm.md`` (from ``gwr-r-notes.md``) says what is done and why.
+is vague, ``docs/algorithm.md`` says what is done and why.
 
 Storage is preallocated arrays that grow by :data:`~mapreplay.memory.base.GROWTH`: positions
 ``(N, d)`` float32, contexts ``(N, K, d)`` in ``context_dtype`` (float16 halves them; they only
 steer the BMU search), a few float32/int32 scalars per node; temporal edges are slabs
 (:mod:`~mapreplay.memory.edges`), neighbourhood edges linked records
 (:mod:`~mapreplay.memory.neighbours`). ``memory_report()`` gives every byte by part. The
-best-matching-unit search is exact over the stored values but reads the context vectors only of
-the few nodes whose position term alone does not already rule them out.
+best-matching-unit search (:mod:`~mapreplay.memory.search`) is exact over the stored values and
+rules out whole cells of nodes by the triangle inequality.
 """
 
 from __future__ import annotations
