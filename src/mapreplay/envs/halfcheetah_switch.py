@@ -35,11 +35,6 @@ class HalfCheetahDirSwitchEnv(TaskSwitching, HalfCheetahEnv):
         n = int(np.prod(self.observation_space.shape or (0,))) + 1
         self.observation_space = Box(low=-np.inf, high=np.inf, shape=(n,), dtype=np.float64)
 
-    def step(self, action: Any) -> tuple[Any, ...]:
-        self._count_step()
-        obs, reward, terminated, truncated, info = super().step(action)
-        return obs, reward, terminated, truncated, {**info, "task": self.task}
-
     def reset_model(self) -> np.ndarray:
         self._begin_episode()
         return super().reset_model()

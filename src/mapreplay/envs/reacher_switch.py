@@ -28,11 +28,6 @@ class ReacherSwitchEnv(TaskSwitching, ReacherEnv):
         ReacherEnv.__init__(self, **kwargs)
         utils.EzPickle.__init__(self, switch_at=switch_at, task=task, **kwargs)
 
-    def step(self, action: Any) -> tuple[Any, ...]:
-        self._count_step()
-        obs, reward, terminated, truncated, info = super().step(action)
-        return obs, reward, terminated, truncated, {**info, "task": self.task}
-
     def reset_model(self) -> np.ndarray:
         self._begin_episode()
         qpos = self.np_random.uniform(low=-0.1, high=0.1, size=self.model.nq) + self.init_qpos

@@ -37,8 +37,11 @@ class TaskSwitching:
         """Choose the task of the episode a reset begins."""
         self.task = self.fixed_task or ("a" if self.steps < self.switch_at else "b")
 
-    def _count_step(self) -> None:
+    def step(self, action: Any) -> tuple[Any, ...]:
+        """The environment's step, counted, with the current task in ``info["task"]``."""
         self.steps += 1
+        obs, reward, terminated, truncated, info = super().step(action)  # type: ignore[misc]
+        return obs, reward, terminated, truncated, {**info, "task": self.task}
 
 
 def is_task_switching(env: Any) -> bool:
