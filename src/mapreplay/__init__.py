@@ -1,7 +1,15 @@
 """mapreplay: map-based experience replay (GWR-R) for off-policy reinforcement learning."""
 
 from mapreplay import envs as _envs
-from mapreplay.memory import Batch, FIFOReplay, GWRReplay, MemoryFileError, ReplayMemory, ReservoirReplay
+from mapreplay.memory import (
+    Batch,
+    FIFOReplay,
+    GWRParams,
+    GWRReplay,
+    MemoryFileError,
+    ReplayMemory,
+    ReservoirReplay,
+)
 
 try:  # the task-switching environments (mapreplay.envs), for gymnasium.make("mapreplay/...")
     _envs.register()
@@ -13,6 +21,7 @@ __version__ = "0.1.0"
 __all__ = [
     "Batch",
     "FIFOReplay",
+    "GWRParams",
     "GWRReplay",
     "MemoryFileError",
     "ReplayMemory",

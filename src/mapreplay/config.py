@@ -12,24 +12,7 @@ MEMORIES = ("gwr", "fifo", "reservoir")
 AGENTS = ("ddpg", "sb3-ddpg", "sb3-td3", "sb3-sac")  # sb3-*: Stable-Baselines3's, in this loop
 
 # the GWRReplay keyword arguments, in its signature's order, under the same names here
-GWR_KEYS = (
-    "activation_threshold",
-    "habituation_threshold",
-    "tau_b",
-    "tau_n",
-    "kappa",
-    "phi",
-    "context_depth",
-    "beta",
-    "max_edge_age",
-    "eps_b",
-    "eps_n",
-    "remove_isolated_nodes",
-    "sampling",
-    "strict_habituation",
-    "context_dtype",
-    "variant",
-)
+from mapreplay.memory.params import GWR_KEYS  # noqa: E402
 
 # fields that only say how a run is shown or stored, not what it computes
 NON_RESULT_KEYS = ("runs_dir", "run_name", "progress", "checkpoint_every", "tensorboard")

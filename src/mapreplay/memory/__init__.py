@@ -4,6 +4,15 @@ protocol."""
 from mapreplay.memory.base import Batch, MemoryFileError, ReplayMemory
 from mapreplay.memory.fifo import FIFOReplay
 from mapreplay.memory.gwr import GWRReplay
+from mapreplay.memory.params import GWRParams
 from mapreplay.memory.reservoir import ReservoirReplay
 
-__all__ = ["Batch", "FIFOReplay", "GWRReplay", "MemoryFileError", "ReplayMemory", "ReservoirReplay"]
+__all__ = [
+    "Batch",
+    "FIFOReplay",
+    "GWRParams",
+    "GWRReplay",
+    "MemoryFileError",
+    "ReplayMemory",
+    "ReservoirReplay",
+]

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
@@ -34,7 +34,6 @@ from mapreplay.memory.base import (
     check_done,
     check_format_version,
     check_reward,
-    check_scalar,
     check_vector,
     grown,
     header_int,
@@ -46,13 +45,16 @@ from mapreplay.memory.base import (
 )
 from mapreplay.memory.edges import SlabGraph
 from mapreplay.memory.neighbours import NeighbourEdges
+from mapreplay.memory.params import (  # noqa: F401  (re-exported: older imports name them here)
+    CONTEXT_DTYPES,
+    SAMPLING_MODES,
+    ContextDtype,
+    Sampling,
+    Variant,
+)
+from mapreplay.memory.params import check_params as _check_params
 from mapreplay.memory.search import CellIndex, brute_force, distances, next_context
-from mapreplay.memory.variant import Variant, resolve_variant
 
-Sampling = Literal["uniform-node", "edge-count"]
-SAMPLING_MODES = ("uniform-node", "edge-count")
-ContextDtype = Literal["float16", "float32"]
-CONTEXT_DTYPES = ("float16", "float32")
 FORMAT_VERSION = 2  # 1: positions and contexts in one float32 table, slab neighbour edges
 # float16 holds +-65504; a context is a convex combination of inputs (and of the first two
 # nodes, in [0, 1)), so inputs within this bound keep every context finite
@@ -871,58 +873,4 @@ def _top2(dist: np.ndarray, idx: np.ndarray | None) -> tuple[int, int, float]:
 def _grown(arr: np.ndarray, size: int) -> np.ndarray:
     out = np.zeros(size, arr.dtype)
     out[: len(arr)] = arr
-    return out
-
-
-def _check_params(**p: Any) -> dict[str, Any]:
-    """Validate the Table 1 parameters; return them as plain Python values."""
-    out: dict[str, Any] = {}
-    for name in ("activation_threshold", "habituation_threshold"):
-        v = check_scalar(name, p[name])
-        if not 0.0 < v <= 1.0:
-            raise ValueError(f"{name} must be in (0, 1]; got {v}")
-        out[name] = v
-    for name in ("tau_b", "tau_n", "phi"):
-        v = check_scalar(name, p[name])
-        if not 0.0 < v <= 1.0:
-            raise ValueError(f"{name} must be in (0, 1]; got {v}")
-        out[name] = v
-    for name in ("beta", "eps_b", "eps_n"):
-        v = check_scalar(name, p[name])
-        if not 0.0 <= v <= 1.0:
-            raise ValueError(f"{name} must be in [0, 1]; got {v}")
-        out[name] = v
-    # habituation h <- h + tau kappa (1 - h) - tau maps [0, 1] into [0, 1] (so the steps eps h of
-    # every update are in [0, 1], and positions stay between their inputs) exactly when
-    # kappa >= 1 and tau (kappa - 1) <= 1: it is affine, with h = 1 -> 1 - tau and h = 0 -> tau (kappa - 1)
-    kappa = check_scalar("kappa", p["kappa"])
-    if kappa < 1.0:
-        raise ValueError(f"kappa must be at least 1 (h tends to 1 - 1/kappa, < 0 if kappa < 1); got {kappa}")
-    for name in ("tau_b", "tau_n"):
-        if out[name] * (kappa - 1.0) > 1.0:
-            raise ValueError(
-                f"{name} * (kappa - 1) must be at most 1, or habituation leaves [0, 1]; got "
-                f"{name} = {out[name]}, kappa = {kappa}"
-            )
-    out["kappa"] = kappa
-    for name, low, high in (("context_depth", 0, 64), ("max_edge_age", 1, 2**31 - 2)):
-        v = p[name]
-        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < low:
-            raise ValueError(f"{name} must be an integer >= {low}; got {v!r}")
-        if v > high:
-            raise ValueError(f"{name} must be at most {high:,}; got {v!r}")
-        out[name] = int(v)
-    for name in ("remove_isolated_nodes", "strict_habituation"):
-        if not isinstance(p[name], (bool, np.bool_)):
-            raise ValueError(f"{name} must be True or False; got {p[name]!r}")
-        out[name] = bool(p[name])
-    if p["sampling"] is not None and p["sampling"] not in SAMPLING_MODES:
-        raise ValueError(
-            f"sampling must be one of {SAMPLING_MODES} (or None: the variant's); got {p['sampling']!r}"
-        )
-    out["sampling"] = p["sampling"]  # (resolved below, keeping its place in params)
-    if p["context_dtype"] not in CONTEXT_DTYPES:
-        raise ValueError(f"context_dtype must be one of {CONTEXT_DTYPES}; got {p['context_dtype']!r}")
-    out["context_dtype"] = p["context_dtype"]
-    out["variant"], out["sampling"] = resolve_variant(p)  # sampling None: uniform-node or edge-count
     return out
