@@ -5,15 +5,106 @@ record in each endpoint's list (``nxt[e, k]`` continues the list of ``ends[e, k]
 keeps only the head of its list. A node has a handful of neighbours, so walking its list costs
 less than the numpy calls a slab would need, and a record costs 20 bytes with no slack: freed
 records are reused (their free list runs through ``nxt[:, 0]``).
+
+The updates on the hot path (connect, disconnect, ageing) are compiled (numba): each touches a
+few scalars, which numpy indexing makes cost a microsecond apiece from Python. The counters
+``used, free, n_free, count`` live in one int64 array, ``meta``, so the kernels update them.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from mapreplay.memory.base import grown
 
 _RECORD_NBYTES = 2 * 4 + 2 * 4 + 4  # ends, nxt, age
+_USED, _FREE, _N_FREE, _COUNT = 0, 1, 2, 3  # meta's entries
+
+
+@numba.njit(cache=True)
+def _find(head, ends, nxt, i, j):  # type: ignore[no-untyped-def]
+    """The record of the edge ``i - j``, or -1."""
+    e = head[i]
+    while e >= 0:
+        k = 0 if ends[e, 0] == i else 1
+        if ends[e, 1 - k] == j:
+            return e
+        e = nxt[e, k]
+    return -1
+
+
+@numba.njit(cache=True)
+def _unlink(head, ends, nxt, meta, e):  # type: ignore[no-untyped-def]
+    for k in range(2):  # take e out of both endpoints' lists
+        node = ends[e, k]
+        prev, cur = -1, head[node]
+        while cur != e:
+            prev, cur = cur, nxt[cur, 0 if ends[cur, 0] == node else 1]
+        after = nxt[e, k]
+        if prev < 0:
+            head[node] = after
+        else:
+            nxt[prev, 0 if ends[prev, 0] == node else 1] = after
+    nxt[e, 0], nxt[e, 1] = meta[_FREE], -1
+    ends[e, 0], ends[e, 1] = -1, -1
+    meta[_FREE] = e
+    meta[_N_FREE] += 1
+    meta[_COUNT] -= 1
+
+
+@numba.njit(cache=True)
+def _connect(head, ends, nxt, age, meta, i, j):  # type: ignore[no-untyped-def]
+    """Create ``i - j`` at age 0 or reset its age; the caller made room for one record."""
+    e = _find(head, ends, nxt, i, j)
+    if e >= 0:
+        age[e] = 0
+        return
+    if meta[_FREE] >= 0:
+        e = meta[_FREE]
+        meta[_FREE] = nxt[e, 0]
+        meta[_N_FREE] -= 1
+    else:
+        e = meta[_USED]
+        meta[_USED] += 1
+    ends[e, 0], ends[e, 1] = i, j
+    nxt[e, 0], nxt[e, 1] = head[i], head[j]
+    head[i] = e
+    head[j] = e
+    age[e] = 0
+    meta[_COUNT] += 1
+
+
+@numba.njit(cache=True)
+def _age_and_prune(head, ends, nxt, age, meta, i, max_age, out):  # type: ignore[no-untyped-def]
+    """Age ``i``'s edges by one, unlink those older than ``max_age`` (in list order); their other
+    endpoints go to ``out`` (as long as ``i``'s degree); returns how many."""
+    m = 0
+    e = head[i]
+    while e >= 0:
+        k = 0 if ends[e, 0] == i else 1
+        after = nxt[e, k]
+        age[e] += 1
+        if age[e] > max_age:
+            out[m] = ends[e, 1 - k]
+            m += 1
+            _unlink(head, ends, nxt, meta, e)
+        e = after
+    return m
+
+
+@numba.njit(cache=True)
+def _neighbours(head, ends, nxt, i, out):  # type: ignore[no-untyped-def]
+    m = 0
+    e = head[i]
+    while e >= 0:
+        k = 0 if ends[e, 0] == i else 1
+        if m == len(out):
+            return -1  # out too short: the caller asks again with more room
+        out[m] = ends[e, 1 - k]
+        m += 1
+        e = nxt[e, k]
+    return m
 
 
 class NeighbourEdges:
@@ -22,10 +113,15 @@ class NeighbourEdges:
         self.ends = np.zeros((edge_capacity, 2), np.int32)
         self.nxt = np.full((edge_capacity, 2), -1, np.int32)
         self.age = np.zeros(edge_capacity, np.int32)
-        self.used = 0  # records handed out so far (live or free)
-        self.free = -1  # first free record
-        self.n_free = 0
-        self.count = 0  # live edges
+        # used: records handed out so far (live or free); free: the first free record;
+        # n_free: free records; count: live edges
+        self.meta = np.array([0, -1, 0, 0], np.int64)
+        self._buf = np.empty(16, np.int64)  # neighbour ids handed back by the kernels
+
+    used = property(lambda self: int(self.meta[_USED]))
+    free = property(lambda self: int(self.meta[_FREE]))
+    n_free = property(lambda self: int(self.meta[_N_FREE]))
+    count = property(lambda self: int(self.meta[_COUNT]))
 
     # -- sizes -------------------------------------------------------------------------------
     @property
@@ -56,60 +152,50 @@ class NeighbourEdges:
         return out
 
     def neighbours(self, i: int) -> np.ndarray:
-        """The ids of ``i``'s neighbours (a new array)."""
-        ends = self.ends
-        return np.array([int(ends[e, 1 - k]) for e, k in self._records(i)], np.int64)
+        """The ids of ``i``'s neighbours, in list order (a new array)."""
+        while (m := _neighbours(self.head, self.ends, self.nxt, i, self._buf)) < 0:
+            self._buf = np.empty(2 * len(self._buf), np.int64)
+        return self._buf[:m].copy()
 
     def degree(self, i: int) -> int:
         return len(self._records(i))
 
     def _find(self, i: int, j: int) -> int:
-        ends = self.ends
-        for e, k in self._records(i):
-            if ends[e, 1 - k] == j:
-                return e
-        return -1
+        return int(_find(self.head, self.ends, self.nxt, i, j))
 
     # -- updates -----------------------------------------------------------------------------
     def connect(self, i: int, j: int) -> None:
         """Create the edge ``i - j`` at age 0, or reset its age to 0 if it exists."""
-        e = self._find(i, j)
-        if e >= 0:
-            self.age[e] = 0
-            return
-        e = self._new_record()
-        self.ends[e] = i, j
-        self.nxt[e] = self.head[i], self.head[j]
-        self.head[i] = self.head[j] = e
-        self.age[e] = 0
-        self.count += 1
+        if self.meta[_FREE] < 0 and self.meta[_USED] == len(self.age):
+            self._grow_records()
+        _connect(self.head, self.ends, self.nxt, self.age, self.meta, i, j)
 
     def disconnect(self, i: int, j: int) -> bool:
         """Remove the edge ``i - j``; False if there was none."""
-        e = self._find(i, j)
+        e = _find(self.head, self.ends, self.nxt, i, j)
         if e < 0:
             return False
-        self._unlink(e)
+        _unlink(self.head, self.ends, self.nxt, self.meta, e)
         return True
 
     def disconnect_all(self, i: int) -> int:
         """Remove every edge of ``i``; returns how many there were."""
         records = self._records(i)
         for e, _ in records:
-            self._unlink(e)
+            _unlink(self.head, self.ends, self.nxt, self.meta, e)
         return len(records)
 
     def age_and_prune(self, i: int, max_age: int) -> list[int]:
         """Age every edge of ``i`` by one and remove those older than ``max_age``; returns the
         other endpoints of the removed edges."""
-        partners = []
-        age, ends = self.age, self.ends
-        for e, k in self._records(i):
-            age[e] += 1
-            if age[e] > max_age:
-                partners.append(int(ends[e, 1 - k]))
-                self._unlink(e)
-        return partners
+        out = self._buf
+        while True:  # out must hold i's degree; ask again with more room if it might not
+            m = _neighbours(self.head, self.ends, self.nxt, i, out)
+            if m >= 0:
+                break
+            out = self._buf = np.empty(2 * len(out), np.int64)
+        m = _age_and_prune(self.head, self.ends, self.nxt, self.age, self.meta, i, max_age, out)
+        return out[:m].tolist()
 
     def move_node(self, old: int, new: int) -> None:
         """Node ``old`` becomes node ``new`` (which must have no edges)."""
@@ -118,38 +204,13 @@ class NeighbourEdges:
         self.head[new] = self.head[old]
         self.head[old] = -1
 
-    def _unlink(self, e: int) -> None:
-        for k in (0, 1):  # take e out of both endpoints' lists
-            node = int(self.ends[e, k])
-            prev, cur = -1, int(self.head[node])
-            while cur != e:
-                prev, cur = cur, int(self.nxt[cur, 0 if self.ends[cur, 0] == node else 1])
-            after = self.nxt[e, k]
-            if prev < 0:
-                self.head[node] = after
-            else:
-                self.nxt[prev, 0 if self.ends[prev, 0] == node else 1] = after
-        self.nxt[e] = self.free, -1
-        self.ends[e] = -1
-        self.free = e
-        self.n_free += 1
-        self.count -= 1
-
-    def _new_record(self) -> int:
-        if self.free >= 0:
-            e = self.free
-            self.free = int(self.nxt[e, 0])
-            self.n_free -= 1
-            return e
-        if self.used == len(self.age):
-            cap = grown(len(self.age), self.used + 1)
-            for name, fill in (("ends", 0), ("nxt", -1), ("age", 0)):
-                old = getattr(self, name)
-                new = np.full((cap, *old.shape[1:]), fill, old.dtype)
-                new[: self.used] = old[: self.used]
-                setattr(self, name, new)
-        self.used += 1
-        return self.used - 1
+    def _grow_records(self) -> None:
+        cap = grown(len(self.age), self.used + 1)
+        for name, fill in (("ends", 0), ("nxt", -1), ("age", 0)):
+            old = getattr(self, name)
+            new = np.full((cap, *old.shape[1:]), fill, old.dtype)
+            new[: self.used] = old[: self.used]
+            setattr(self, name, new)
 
     # -- persistence -------------------------------------------------------------------------
     def state(self, n: int) -> dict[str, np.ndarray]:
@@ -179,7 +240,7 @@ class NeighbourEdges:
         self.nxt = np.full((cap, 2), -1, np.int32)
         self.age = np.zeros(cap, np.int32)
         self.ends[:used], self.nxt[:used], self.age[:used] = ends, nxt, age
-        self.used, self.free, self.n_free = used, free, n_free
+        self.meta[:] = used, free, n_free, 0  # count: by _check
         self._check(n)
 
     def live_records(self, n: int) -> np.ndarray:
@@ -213,7 +274,7 @@ class NeighbourEdges:
             e = int(self.nxt[e, 0])
         if free != self.n_free or len(live) + free != self.used:
             raise ValueError("neighbourhood edge records are neither live nor free")
-        self.count = len(live)
+        self.meta[_COUNT] = len(live)
         return live
 
     @classmethod
