@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 
@@ -94,7 +94,7 @@ def check_done(value: Any) -> float:
     return out
 
 
-def _integer(value: Any) -> bool:
+def _integer(value: Any) -> TypeGuard[int | np.integer]:
     return not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, np.integer))
 
 
