@@ -373,10 +373,10 @@ class GWRReplay:
         if self.K == 0:
             return
         ch.context = np.empty((self.K, self.state_dim), np.float32)
-        next_context(*self._nodes(), b, np.float32(self.params["beta"]), ch.context)  # type: ignore[call-arg]  # numba stub
+        next_context(*self._nodes(), b, np.float32(self.params["beta"]), ch.context)  # type: ignore[call-arg]
 
     # =========================================================================================
-    # best-matching units
+    # best-matching units (mypy types numba kernels as Dispatcher, whose stub takes no arguments)
 
     def _nodes(self) -> tuple:
         """The node tables as the search kernels take them (kept while the tables are)."""
@@ -390,7 +390,7 @@ class GWRReplay:
         """Gamma-GWR distance of the nodes ``rows``, in float64:
         ``alpha_0 ||x - w_j|| + sum_k alpha_k ||C_k - c_{j,k}||`` (Euclidean, not squared)."""
         idx = np.arange(self.n)[rows] if isinstance(rows, slice) else np.asarray(rows, np.int64)
-        return distances(target.astype(np.float64), *self._nodes(), self.alpha, idx)  # type: ignore[call-arg]  # numba stub
+        return distances(target.astype(np.float64), *self._nodes(), self.alpha, idx)  # type: ignore[call-arg]
 
     def _bmus(self, target: np.ndarray) -> tuple[int, int, float]:
         """Exact BMU and second BMU (ties to the lower index), and the BMU's distance; also
@@ -400,7 +400,7 @@ class GWRReplay:
         T = target.astype(np.float64)
         b, s, dist, self._nearest = self.cells.search(T, self._nodes(), self.alpha)
         if self.n < self._brute_below:  # tests compare the two
-            b, s, dist = brute_force(T, *self._nodes(), self.alpha, self.n)  # type: ignore[call-arg]  # numba stub
+            b, s, dist = brute_force(T, *self._nodes(), self.alpha, self.n)  # type: ignore[call-arg]
         return b, s, dist
 
     # =========================================================================================
