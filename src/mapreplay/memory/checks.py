@@ -7,6 +7,7 @@ import math
 import numbers
 from typing import Any, TypeGuard
 
+import numba
 import numpy as np
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)  # 3.4e38: memories store float32
@@ -16,9 +17,29 @@ MAX_CHAIN = 2**63 - 1  # chain ids are saved as int64 (chain_id)
 _NUMERIC_KINDS = "biuf"  # bool, signed and unsigned integers, floats: what a vector may hold
 
 
+_FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))  # what an environment hands over
+
+
+@numba.njit(cache=True)
+def _within(out: np.ndarray, bound: float) -> bool:
+    """Every component within +-bound (NaN fails; so does inf, as bound is finite)."""
+    for v in out:
+        if not abs(v) <= bound:
+            return False
+    return True
+
+
 def check_vector(name: str, value: Any, dim: int, limit: float | None = None, why: str = "") -> np.ndarray:
     """``value`` as a new finite float32 vector of shape ``(dim,)``; with ``limit``, also no
     component beyond ``+-limit`` (``why`` says why, in the message)."""
+    if type(value) is np.ndarray and value.shape == (dim,) and value.dtype in _FAST_DTYPES:
+        # the hot path (every add): one compiled pass instead of several numpy reductions. A float32
+        # is finite exactly when it is within +-FLOAT32_MAX, and a float64 beyond float32's range
+        # becomes inf here, so this passes exactly the inputs the checks below pass; any other
+        # input goes through them and gets their message
+        out = value.astype(np.float32)
+        if _within(out, FLOAT32_MAX if limit is None else min(limit, FLOAT32_MAX)):
+            return out
     try:
         arr = np.asarray(value)
     except (TypeError, ValueError) as exc:  # ragged lists
