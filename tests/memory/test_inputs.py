@@ -7,6 +7,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from test_gwr import check_invariants, edges, place
 
 from mapreplay import FIFOReplay, GWRReplay, MemoryFileError, ReservoirReplay
@@ -301,3 +303,29 @@ def test_the_map_keeps_no_reference_to_the_callers_arrays():
     assert mem.positions[2:].ravel().tolist() == [0.0, 1.0, 2.0]
     assert mem._h[: len(mem)].tolist() == [1.0] * 5  # [1.0] was input once, not re-input (h 0.7)
     assert edges(mem) == {(2, 3): 1, (3, 4): 1}
+
+
+# check_vector's hot path (a float32 or float64 array of the right shape) must accept and refuse
+# exactly what its full checks do, with the same messages: a list takes the full checks.
+_EDGE_VALUES = [0.0, -0.0, 1.5, -2.0, 1e38, -1.01e38, 3.4e38, 3.5e38, 1e300, np.inf, -np.inf, np.nan]
+
+
+@given(
+    st.lists(st.sampled_from(_EDGE_VALUES) | st.floats(-1e39, 1e39), min_size=3, max_size=3),
+    st.sampled_from([np.float32, np.float64]),
+    st.sampled_from([None, 1e38, 65000.0]),
+)
+@settings(max_examples=300, deadline=None)
+def test_check_vector_fast_path_agrees_with_the_full_checks(values, dtype, limit):
+    from mapreplay.memory.checks import check_vector
+
+    with np.errstate(over="ignore"):
+        arr = np.array(values, dtype=dtype)
+
+    def outcome(v):
+        try:
+            return ("ok", check_vector("state", v, 3, limit, " (why)").tobytes())
+        except ValueError as exc:
+            return ("error", str(exc))
+
+    assert outcome(arr) == outcome(arr.tolist())
