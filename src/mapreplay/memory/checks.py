@@ -29,6 +29,16 @@ def _within(out: np.ndarray, bound: float) -> bool:
     return True
 
 
+@numba.njit(cache=True)
+def same_vector(a: np.ndarray, b: np.ndarray) -> bool:
+    """``np.array_equal`` for two float32 vectors of one shape, without its numpy calls (every
+    add asks whether its state continues the chain)."""
+    for i in range(len(a)):
+        if a[i] != b[i]:
+            return False
+    return True
+
+
 def check_vector(name: str, value: Any, dim: int, limit: float | None = None, why: str = "") -> np.ndarray:
     """``value`` as a new finite float32 vector of shape ``(dim,)``; with ``limit``, also no
     component beyond ``+-limit`` (``why`` says why, in the message)."""

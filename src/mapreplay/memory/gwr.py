@@ -32,6 +32,7 @@ from mapreplay.memory.checks import (
     check_done,
     check_reward,
     check_vector,
+    same_vector,
 )
 from mapreplay.memory.edges import SlabGraph
 from mapreplay.memory.gwr_file import FLOAT16_MAX, FORMAT_VERSION, STORED_LIMIT  # noqa: F401  (re-exported)
@@ -172,7 +173,7 @@ class GWRReplay:
         r = check_reward(reward, MAP_VALUE_LIMIT, MAP_WHY)
         d = check_done(done)
         ch = self._chains.stream(chain)
-        if ch.last is None or not np.array_equal(ch.last, s):
+        if ch.last is None or not same_vector(ch.last, s):
             # Algorithm 1 line 17: an episode's first state, unlinked. The authors' code learns it
             # from its reset row instead: Eq. 1 with done 0, and linked from the final state with
             # action 0, reward 0 unless that episode terminated (ch.prev is then -1)
