@@ -105,7 +105,7 @@ def check_rows(mem) -> None:
                          r"of 70 \(at most 262\)"),
         ("nb_meta", 57, r"array 'nb_meta' \(its capacity\) is 58, more than the growth policy gives 46 edge "
                         r"records \(at most 57\)"),
-        ("cell_capacity", 4, r"array 'cell_capacity' is 5, more than the growth policy gives 1 search cells "
+        ("cell_capacity", 4, r"array 'cell_capacity' is 5, more than the growth policy gives 2 search cells "
                              r"\(at most 4\)"),
     ],
 )  # fmt: skip

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -106,7 +108,8 @@ def test_cells_split_past_their_limit_and_stay_consistent_through_save(tmp_path)
     mem = GWRReplay(3, 1, activation_threshold=0.99, habituation_threshold=1.0, seed=0)
     _walk(mem, rng, 3 * MIN_SPLIT, 0.5)
     counts = mem.cells.count[: mem.cells.n_cells]
-    assert mem.cells.n_cells > 1 and counts.sum() == len(mem) and counts.max() <= max(MIN_SPLIT, 2 * 15)
+    limit = max(MIN_SPLIT, math.isqrt(len(mem)) // 2)  # the split rule
+    assert mem.cells.n_cells > 1 and counts.sum() == len(mem) and counts.max() <= limit
     mem.save(tmp_path / "m.npz")
     back = GWRReplay.load(tmp_path / "m.npz")
     assert back.cells.n_cells == mem.cells.n_cells and back.nbytes == mem.nbytes

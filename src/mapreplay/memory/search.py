@@ -21,9 +21,9 @@ update) has its block distances to its cell's centre measured again and the cell
 to cover them; radii never shrink except when a cell is re-measured from its members. A cell
 whose members have moved as many times as it has members is re-measured (centres = means, radii
 exact), so bounds stay tight at O(1) amortised cost per move; a cell that outgrows
-``2 sqrt(N)`` members (at least 64) is split in two around its two farthest members.
+``sqrt(N) / 2`` members (at least 32) is split in two around its two farthest members.
 
-Cost: one pass over the cells' centres (about sqrt(N) of them, K+1 blocks of d each) and the
+Cost: one pass over the cells' centres (a few sqrt(N) of them, the position block of each) and the
 members of the few cells the bound cannot rule out, instead of a pass over all N positions.
 """
 
@@ -37,7 +37,7 @@ import numpy as np
 from mapreplay.memory.base import grown
 
 _WIDEN = 1e-9  # relative widening of radii and narrowing of bounds (float64 error is ~1e-16)
-MIN_SPLIT = 64
+MIN_SPLIT = 32  # small cells: a visit reads its members' rows scattered over the tables, a miss each
 
 
 @numba.njit(cache=True, inline="always")
@@ -137,11 +137,11 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_c
     nearest the input: a node inserted for it joins that cell, so cells gather nearby nodes
     rather than stretches of one trajectory).
 
-    Every cell's bound from its position block alone (d operations a cell); then the cells in
-    order of that bound, until one exceeds the second best found so far (the second best only
-    falls, so every later cell is ruled out too). A cell reached before that gets its context
-    blocks' bound added, and is measured only if the whole bound does not exceed the second
-    best either."""
+    Every cell's bound from its position block alone (d operations a cell); the cell of the
+    lowest bound is measured; then the cells whose bound does not exceed the second best found
+    so far, in order of that bound, until one exceeds the second best (which only falls, so
+    every later cell is ruled out too). Each of those gets its context blocks' bound added, and
+    is measured only if the whole bound does not exceed the second best either."""
     K1, d = T.shape
     lb0 = np.empty(n_cells)
     nearest, nearest_e = 0, math.inf
@@ -155,10 +155,19 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_c
             nearest, nearest_e = c, e
         lb0[c] = alpha[0] * (e - radii[c, 0]) * (1.0 - _WIDEN) if e > radii[c, 0] else 0.0
     best = np.array([-1.0, -1.0, math.inf, math.inf])
-    for c in np.argsort(lb0):  # nearest bound first, so the second best falls fast
+    first = np.argmin(lb0)  # the lowest bound first: its members make the second best small
+    _visit(first, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
+    # then the cells whose bound does not exceed that second best, in order (few: sort only them)
+    todo = np.empty(n_cells, np.int64)
+    m = 0
+    for c in range(n_cells):
+        if c != first and lb0[c] <= best[3]:
+            todo[m] = c
+            m += 1
+    for c in todo[:m][np.argsort(lb0[todo[:m]])]:
         if lb0[c] > best[3]:
-            break  # every later cell's bound is at least as large
-        if T.shape[0] > 1:
+            break  # the second best only falls: every later cell's bound is at least as large
+        if K1 > 1:
             lb = (lb0[c] / (1.0 - _WIDEN) + _cell_bound(T, centres, radii, alpha, c, 1)) * (1.0 - _WIDEN)
             if lb > best[3]:
                 continue
@@ -366,7 +375,7 @@ class CellIndex:
         w, ctx32, ctx16, half = nodes
         link(j, c, w, ctx32, ctx16, half, self.centres, self.radii, self.head, self.nxt, self.count,
              self.cell_of)  # fmt: skip
-        if self.count[c] > max(MIN_SPLIT, 2 * math.isqrt(n)):
+        if self.count[c] > max(MIN_SPLIT, math.isqrt(n) // 2):
             new = self._reserve_cell()
             split(c, new, w, ctx32, ctx16, half, alpha, self.centres, self.radii, self.head, self.nxt,
                   self.count, self.cell_of)  # fmt: skip
