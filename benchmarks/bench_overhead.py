@@ -18,14 +18,15 @@ rerun when another job's load changed in between.
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import tempfile
 import time
 from pathlib import Path
 
+from mapreplay.cli import print_comparison
 from mapreplay.config import TrainConfig
-from mapreplay.train import TIME_KEYS, train
+from mapreplay.rundir import read_summary
+from mapreplay.train import train
 
 
 def main() -> None:
@@ -51,29 +52,16 @@ def main() -> None:
         runs_dir=str(out),
         progress=args.progress,
     )
-    summaries = {}
+    runs = {}
     for memory in ("fifo", "gwr"):
         cfg = TrainConfig(memory=memory, run_name=memory, **common)
         t0 = time.perf_counter()
-        run = train(cfg)
-        total = time.perf_counter() - t0
-        summaries[memory] = json.loads((run / "summary.json").read_text()) | {"total_s": total}
-        print(f"{memory:4s} done in {total:7.1f} s", flush=True)
+        runs[memory] = train(cfg)
+        print(f"{memory:4s} done in {time.perf_counter() - t0:7.1f} s", flush=True)
 
-    f, g = summaries["fifo"], summaries["gwr"]
-    print(f"\n{args.env}, {args.steps} steps ({common['start_timesteps']} random), seed {args.seed}, "
-          f"GWR-R a_T {args.activation_threshold}")
-    print(f"{'':18s}{'FIFO':>10s}{'GWR-R':>10s}{'GWR-R/FIFO':>12s}")
-    print(f"{'wall time (s)':18s}{f['wall_s']:10.1f}{g['wall_s']:10.1f}{g['wall_s'] / f['wall_s']:12.3f}")
-    for key in TIME_KEYS:
-        a, b = f["time_split_s"][key], g["time_split_s"][key]
-        ratio = f"{b / a:12.2f}" if a > 0 else f"{'':12s}"
-        print(f"{'  ' + key[:-2] + ' (s)':18s}{a:10.1f}{b:10.1f}{ratio}")
-    print(f"{'memory size':18s}{f['memory_size']:10d}{g['memory_size']:10d}"
-          f"{g['memory_size'] / f['memory_size']:12.3f}")
-    print(f"{'memory MiB':18s}{f['memory_bytes'] / 2**20:10.2f}{g['memory_bytes'] / 2**20:10.2f}"
-          f"{g['memory_bytes'] / f['memory_bytes']:12.3f}")
-    print(f"{'final return':18s}{f['final_return']:10.1f}{g['final_return']:10.1f}")
+    print(f"\n{common['start_timesteps']} of the steps random; GWR-R a_T {args.activation_threshold}")
+    print_comparison(runs["gwr"], runs["fifo"], time_split=True)  # mapreplay compare's table
+    f, g = read_summary(runs["fifo"]), read_summary(runs["gwr"])
     print(f"\nratio GWR-R / FIFO wall time: {g['wall_s'] / f['wall_s']:.3f} (target <= 1.15 at 100k "
           "steps; paper: 21.7x)")
     if args.keep:

@@ -3,11 +3,11 @@ writes them) for the tests of ``plot`` and ``sweep``."""
 
 from __future__ import annotations
 
-import csv
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from mapreplay import rundir
 
 # The TrainConfig defaults (Table 1) that matter for grouping runs.
 CONFIG_DEFAULTS: dict[str, Any] = {
@@ -57,24 +57,22 @@ def make_run(
     cfg = {**CONFIG_DEFAULTS, **config}
     versions = cfg.pop("versions")
     data = {**cfg, "versions": versions} if flat else {"config": cfg, "versions": versions}
-    (run_dir / "config.json").write_text(json.dumps(data, indent=2))
+    rundir.write_json(run_dir / rundir.CONFIG_FILE, data)
     if timesteps is None:
         step = cfg["max_timesteps"] // max(1, len(returns) - 1)
         timesteps = [i * step for i in range(len(returns))]
-    with open(run_dir / "metrics.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        extra = columns or {}
-        w.writerow(METRIC_COLUMNS + list(extra))
-        for i, (t, r, m, s) in enumerate(zip(timesteps, returns, sizes, wall_s, strict=True)):
-            w.writerow([t, r, 1.0, m, m * bytes_per_item, s, t / s if s else 0.0]
-                       + [values[i] for values in extra.values()])  # fmt: skip
+    extra = columns or {}
+    rows = [dict(zip(METRIC_COLUMNS, [t, r, 1.0, m, m * bytes_per_item, s, t / s if s else 0.0]))
+            | {name: values[i] for name, values in extra.items()}
+            for i, (t, r, m, s) in enumerate(zip(timesteps, returns, sizes, wall_s, strict=True))]
+    rundir.write_metrics(run_dir, METRIC_COLUMNS + list(extra), rows)
     if finished is None:  # as train writes it: finished once the last step is logged
         finished = timesteps[-1] >= cfg["max_timesteps"]
     if not flat:
         status = "finished" if finished else "interrupted"
-        (run_dir / "state.json").write_text(json.dumps({"status": status}))
+        rundir.write_json(run_dir / rundir.STATE_FILE, {"status": status})
     if meta is not None:
-        (run_dir / "sweep.json").write_text(json.dumps(meta))
+        rundir.write_json(run_dir / rundir.SWEEP_META_FILE, meta)
     return run_dir
 
 

@@ -510,7 +510,7 @@ def test_a_write_error_names_the_file_not_its_temporary(tmp_path, monkeypatch):
     """Item 12: the error of a failed atomic write names the file asked for."""
     import tempfile
 
-    from mapreplay.train import _write_json
+    from mapreplay.rundir import write_json as _write_json
 
     def denied(prefix="", suffix="", dir=None):
         raise PermissionError(13, "Permission denied", os.path.join(dir, f"{prefix}abc123{suffix}"))

@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-import mapreplay.train as train_mod
+import mapreplay.evaluation as evaluation
 from mapreplay.config import TrainConfig
 from mapreplay.memory import FIFOReplay
 from mapreplay.train import (
@@ -46,7 +46,7 @@ def test_batch_diversity_changes_no_other_column(tmp_path, monkeypatch, memory):
     kw = dict(capacity=200) if memory == "reservoir" else {}
     cfg = TrainConfig(memory=memory, runs_dir=str(tmp_path), **SMALL, **kw)
     measured = train(cfg)
-    monkeypatch.setattr(train_mod, "batch_diversity", lambda memory, batch_size: math.nan)  # not measured
+    monkeypatch.setattr(evaluation, "batch_diversity", lambda memory, batch_size: math.nan)  # not measured
     unmeasured = train(cfg)
     assert columns(measured) == columns(unmeasured) == CSV_COLUMNS
     others = [c for c in CSV_COLUMNS if c not in WALL_CLOCK_COLUMNS and c != "batch_diversity"]

@@ -12,10 +12,8 @@ MEMORIES = ("gwr", "fifo", "reservoir")
 AGENTS = ("ddpg", "sb3-ddpg", "sb3-td3", "sb3-sac")  # sb3-*: Stable-Baselines3's, in this loop
 
 # the GWRReplay keyword arguments, in its signature's order, under the same names here
+from mapreplay.memory.base import ReplayMemory  # noqa: E402
 from mapreplay.memory.params import GWR_KEYS  # noqa: E402
-
-# fields that only say how a run is shown or stored, not what it computes
-NON_RESULT_KEYS = ("runs_dir", "run_name", "progress", "checkpoint_every", "tensorboard")
 
 
 @dataclass
@@ -261,7 +259,7 @@ def check_spaces(env_id: str, obs_space: Any, act_space: Any) -> tuple[int, int]
     return int(obs_space.shape[0]), int(act_space.shape[0])
 
 
-def make_memory(cfg: TrainConfig, state_dim: int, action_dim: int) -> Any:
+def make_memory(cfg: TrainConfig, state_dim: int, action_dim: int) -> ReplayMemory:
     """The replay memory ``cfg`` asks for, seeded from ``cfg.seed``."""
     if cfg.memory == "gwr":
         from mapreplay.memory import GWRReplay

@@ -1,16 +1,10 @@
-"""Reading run folders: what ``sweep`` needs to skip finished trials, and ``plot`` to group them.
-
-A run folder (written by :func:`mapreplay.train.train`) holds ``config.json`` (every
-:class:`~mapreplay.config.TrainConfig` setting under ``"config"``, with versions beside it),
-``metrics.csv`` (one row per evaluation: ``timestep, eval_return_mean, eval_return_std,
-memory_size, memory_bytes, wall_s, steps_per_s``, then more) and ``state.json`` (``running`` /
-``interrupted`` / ``finished``). A run started by ``mapreplay sweep`` also holds ``sweep.json``:
-the sweep and setting it belongs to.
+"""Reading run folders: what ``sweep`` needs to skip finished trials, and ``plot`` to group them
+(which setting a run belongs to). The folder's files and their formats are
+:mod:`mapreplay.rundir`'s.
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -19,74 +13,29 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-CONFIG_FILE = "config.json"
-METRICS_FILE = "metrics.csv"
-SWEEP_META_FILE = "sweep.json"
-STATE_FILE = "state.json"
-
-# the columns every metrics.csv starts with (mapreplay.train.METRIC_COLUMNS)
-METRIC_COLUMNS = ("timestep", "eval_return_mean", "eval_return_std", "memory_size", "memory_bytes",
-                  "wall_s", "steps_per_s")
+from mapreplay.memory.params import GWR_KEYS
+from mapreplay.rundir import (
+    CONFIG_FILE,
+    METRIC_COLUMNS,
+    METRICS_FILE,
+    PLUMBING,
+    STATE_FILE,
+    SWEEP_META_FILE,
+    WRITTEN_BEFORE,
+    RunFolderError,
+    changes_results,
+    env_slug,
+    is_finished,
+    last_timestep,
+    read_json,
+    read_json_file,
+    read_metrics,
+    run_config,
+)
 
 # A FIFO whose capacity is at least the run's length never drops a row: the paper's baseline
 # (capacity 1,000,000 against 100,000 steps, Section 5.1).
 BASELINE = "baseline"
-
-
-class RunFolderError(ValueError):
-    """A run folder whose ``config.json``, ``metrics.csv`` or ``sweep.json`` cannot be read as
-    one (damaged, truncated, not what ``train`` writes); the message names the file."""
-
-
-def read_json(path: Path) -> dict[str, Any]:
-    with open(path) as f:
-        data = json.load(f)
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a JSON object")
-    return data
-
-
-def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
-    """Write ``data`` to ``path`` so that a reader never sees half a file."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2, sort_keys=True)
-        f.write("\n")
-    os.replace(tmp, path)
-
-
-def run_config(data: dict[str, Any]) -> dict[str, Any]:
-    """The TrainConfig settings in a ``config.json``: its ``"config"`` entry (what ``train``
-    writes), or the whole object for a flat file."""
-    inner = data.get("config")
-    config = dict(inner if isinstance(inner, dict) else data)
-    for key, value in WRITTEN_BEFORE.items():  # settings added later: what older code did
-        config.setdefault(key, value)
-    return config
-
-
-# Settings added after runs were recorded without them, with the value the code that wrote those
-# runs used: an old run is the same setting as a new one that names that value.
-WRITTEN_BEFORE = {"context_dtype": "float32", "switch_at": None, "variant": "paper"}
-
-
-def env_slug(env: str) -> str:
-    """An environment id as part of a folder name: ``mapreplay/ReacherSwitch-v0`` becomes
-    ``mapreplay-ReacherSwitch-v0`` (a namespace's ``/``, a module's ``:``, are not folder names)."""
-    return env.replace("/", "-").replace(":", "-")
-
-
-def last_timestep(run_dir: Path) -> int | None:
-    """The timestep of the last row of ``metrics.csv``, or None when there is no row yet."""
-    path = run_dir / METRICS_FILE
-    if not path.is_file():
-        return None
-    last = None
-    with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            if row.get("timestep"):
-                last = row["timestep"]
-    return None if last is None else int(float(last))
 
 
 def is_complete(run_dir: str | os.PathLike[str], max_timesteps: int | None = None) -> bool:
@@ -97,12 +46,9 @@ def is_complete(run_dir: str | os.PathLike[str], max_timesteps: int | None = Non
     run_dir = Path(run_dir)
     if not (run_dir / CONFIG_FILE).is_file():
         return False
-    state_path = run_dir / STATE_FILE
-    if state_path.is_file():
-        try:
-            return read_json(state_path).get("status") == "finished"
-        except ValueError:  # damaged or half-written: not finished
-            return False
+    finished = is_finished(run_dir)  # damaged or half-written: not finished
+    if finished is not None:
+        return finished
     if max_timesteps is None:
         max_timesteps = int(run_config(read_json(run_dir / CONFIG_FILE))["max_timesteps"])
     last = last_timestep(run_dir)
@@ -185,33 +131,23 @@ def _matched(match: dict[str, Any]) -> str:
     return f"bytes of {match['label']}" if "bytes" in match else str(match["label"])
 
 
-# Settings that say how a run is executed or named, not what it computes: runs that differ only in
-# these are seeds of the same setting.
-NOT_A_SETTING = {
-    "seed", "runs_dir", "run_name", "progress", "torch_threads", "checkpoint_every", "tensorboard",
-    "versions", "version", "mapreplay_version", "torch_version", "numpy_version", "gymnasium_version",
-    "mujoco_version", "python_version", "git_commit", "started", "host", "hostname",
-}  # fmt: skip
-
-
-# Settings a FIFO run ignores (mapreplay.config.GWR_KEYS): two baselines differing only in these
-# are the same baseline.
-GWR_ONLY = {
-    "activation_threshold", "habituation_threshold", "tau_b", "tau_n", "kappa", "phi",
-    "context_depth", "beta", "max_edge_age", "eps_b", "eps_n", "remove_isolated_nodes", "sampling",
-    "strict_habituation", "context_dtype", "variant",
-}  # fmt: skip
+# Settings a FIFO or reservoir run ignores: two baselines differing only in these are the same
+# baseline (:func:`mapreplay.rundir.changes_results` says so).
+GWR_ONLY = frozenset(GWR_KEYS)
+# what is never part of a setting: run plumbing (mapreplay.rundir.PLUMBING) and the seed
+NOT_A_SETTING = PLUMBING | {"seed"}
 
 
 def ignored_keys(config: dict[str, Any]) -> set[str]:
-    """The config entries that do not change what a run computes: run plumbing, and the GWR-R
-    settings of a FIFO run."""
-    return NOT_A_SETTING | (GWR_ONLY if config.get("memory", "gwr") != "gwr" else set())
+    """The config entries that make no setting of their own: the seed, and those that do not
+    change what a run computes (:func:`~mapreplay.rundir.changes_results`: run plumbing, and the
+    GWR-R settings of a FIFO run)."""
+    return {"seed"} | {k for k in config if not changes_results(k, config)}
 
 
 def signature(config: dict[str, Any]) -> tuple[tuple[str, str], ...]:
-    """What makes two runs the same setting: every config entry but the seed and run plumbing
-    (and, for a FIFO, the GWR-R settings)."""
+    """What makes two runs the same setting: every config entry that changes results but the
+    seed (:func:`ignored_keys`)."""
     skip = ignored_keys(config)
     return tuple(sorted((k, json.dumps(v, sort_keys=True)) for k, v in config.items() if k not in skip))
 
@@ -258,26 +194,15 @@ def load_run(run_dir: str | os.PathLike[str]) -> Run:
     ``metrics.csv`` or ``sweep.json`` is damaged (``metrics.csv`` truncated in a row included)."""
     run_dir = Path(run_dir)
     config_path, meta_path = run_dir / CONFIG_FILE, run_dir / SWEEP_META_FILE
-    config = run_config(_read_json_file(config_path))
-    meta = _read_json_file(meta_path) if meta_path.is_file() else {}
+    config = run_config(read_json_file(config_path))
+    meta = read_json_file(meta_path) if meta_path.is_file() else {}
     run = Run(run_dir, config, [], meta)
     try:  # what plot reads of the config, so that a bad value stops here, naming the file
         _ = (run.setting, run.env, run.seed, run.max_timesteps)
     except (TypeError, ValueError) as exc:
         raise RunFolderError(f"{config_path}: not a readable run config ({_one_line(exc)})") from exc
-    run.rows = _read_metrics(run_dir / METRICS_FILE)
+    run.rows = read_metrics(run_dir)
     return run
-
-
-def _read_json_file(path: Path) -> dict[str, Any]:
-    try:
-        with open(path) as f:
-            data = json.load(f)
-    except (OSError, ValueError) as exc:  # JSONDecodeError and UnicodeDecodeError among them
-        raise RunFolderError(f"{path}: not readable JSON ({_one_line(exc)})") from exc
-    if not isinstance(data, dict):
-        raise RunFolderError(f"{path}: expected a JSON object; got {type(data).__name__}")
-    return data
 
 
 def _one_line(exc: BaseException) -> str:
@@ -285,39 +210,14 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
-def _read_metrics(path: Path) -> list[dict[str, float]]:
-    """The rows of a ``metrics.csv`` as floats; :class:`RunFolderError` unless every row is
-    whole (as many numbers as the header has columns, and the file ends with its line end)."""
-    try:
-        with open(path, newline="") as f:
-            text = f.read()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RunFolderError(f"{path}: not readable ({_one_line(exc)})") from exc
-    if text and not text.endswith("\n"):
-        raise RunFolderError(f"{path}: ends in the middle of a row (a truncated file?)")
-    reader = csv.reader(text.splitlines())
-    header = next(reader, None)
-    missing = [c for c in METRIC_COLUMNS if c not in (header or [])]
-    if missing:
-        raise RunFolderError(f"{path}: the header lacks the column(s) {', '.join(missing)}")
-    assert header is not None
-    rows = []
-    for line, values in enumerate(reader, start=2):
-        if not values:
-            continue
-        if len(values) != len(header):
-            raise RunFolderError(f"{path}: line {line} has {len(values)} values for the "
-                                 f"{len(header)} columns of the header")
-        row = {}
-        for col, value in zip(header, values, strict=True):
-            try:
-                row[col] = float(value)
-            except ValueError:
-                raise RunFolderError(f"{path}: line {line}: {col} = {value!r} is not a number") from None
-        rows.append(row)
-    return rows
-
-
 def iter_runs(root: str | os.PathLike[str]) -> Iterator[Run]:
     for d in find_run_dirs(root):
         yield load_run(d)
+
+
+__all__ = [
+    "BASELINE", "CONFIG_FILE", "GWR_ONLY", "METRICS_FILE", "METRIC_COLUMNS", "NOT_A_SETTING",
+    "STATE_FILE", "SWEEP_META_FILE", "WRITTEN_BEFORE", "Run", "RunFolderError", "Setting", "env_slug",
+    "find_run_dirs", "ignored_keys", "is_complete", "iter_runs", "last_timestep", "load_run",
+    "read_json", "run_config", "setting_of", "signature",
+]  # fmt: skip

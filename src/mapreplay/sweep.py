@@ -48,275 +48,51 @@ machine. ``--address auto`` (or ``ray://…``, ``host:port``) runs on an existin
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import hashlib
 import importlib
 import math
-import os
-import re
-import shutil
 import sys
-import time
-import tomllib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mapreplay.results import (
+from mapreplay.results import is_complete, load_run, setting_of
+from mapreplay.rundir import (
     CONFIG_FILE,
-    GWR_ONLY,
-    STATE_FILE,
     SWEEP_META_FILE,
-    env_slug,
-    is_complete,
+    changes_results,
     last_timestep,
-    load_run,
     read_json,
     run_config,
-    setting_of,
-    write_json_atomic,
+    state_of,
+    write_json,
+)
+from mapreplay.sweep_grid import (
+    DEFAULT_STORAGE,
+    MATCH_BYTES_PREFIX,
+    MATCH_PREFIX,
+    MATCHED_MEMORIES,
+    PER_SEED,
+    SWEEP_OWNED,
+    Match,
+    Sweep,
+    SweepError,
+    Trial,
+    build_sweep,
+    load_sweep,
 )
 from mapreplay.sweep_local import LocalBackend, Outcome
+from mapreplay.sweep_ray import MAX_RAY_TEMP_LEN, RayBackend, ray_temp_dir
 
 DEFAULT_RUNNER = "mapreplay.sweep:run_train"
-DEFAULT_STORAGE = "sweeps"
-MATCH_PREFIX = "match:"
-MATCH_BYTES_PREFIX = "match-bytes:"
-PER_SEED = "per-seed"
-# settings the sweep decides: where each run goes, how it runs
-SWEEP_OWNED = ("seed", "runs_dir", "run_name")
-# settings that may differ between a finished run and the sweep that would run it again
-PLUMBING = {"runs_dir", "run_name", "progress", "checkpoint_every", "torch_threads", "tensorboard"}
-_NAME = re.compile(r"^[A-Za-z0-9._-]+$")
-# Ray's socket paths: {temp}/session_YYYY-MM-DD_HH-MM-SS_ffffff_PID/sockets/plasma_store must
-# stay under 107 characters (AF_UNIX)
-MAX_RAY_TEMP_LEN = 40
 
-
-# the memories a matched capacity may size: by node count (False) or by bytes (True)
-MATCHED_MEMORIES = {False: ("fifo",), True: ("fifo", "reservoir")}
-
-
-class SweepError(ValueError):
-    """A sweep that cannot be run as written, or not here (the message says where and why)."""
-
-
-# ---------------------------------------------------------------------------------------------
-# the grid
-
-
-@dataclass(frozen=True)
-class Match:
-    """A capacity to be read from the final memory sizes of ``setting`` (``bytes``: from its
-    final bytes, always per seed)."""
-
-    setting: str
-    per_seed: bool = False
-    bytes: bool = False
-
-
-@dataclass
-class Trial:
-    """One run of the grid: its folder, and the TrainConfig settings it runs with."""
-
-    setting: str
-    env: str
-    seed: int
-    config: dict[str, Any]
-    run_dir: Path
-    match: Match | None = None
-    matched_bytes: int | None = None  # a byte-matched trial's budget, once resolved
-
-    @property
-    def id(self) -> str:
-        return f"{self.setting}/{self.run_dir.name}"
-
-    def meta(self, sweep: str) -> dict[str, Any]:
-        return {"sweep": sweep, "setting": self.setting, "env": self.env, "seed": self.seed}
-
-
-@dataclass
-class Sweep:
-    name: str
-    results: Path
-    trials: list[Trial]
-    source: Path | None = None
-    settings: list[str] = field(default_factory=list)
-
-    def phases(self) -> list[list[Trial]]:
-        """Plain trials first, then those whose capacity matches another setting."""
-        first = [t for t in self.trials if t.match is None]
-        second = [t for t in self.trials if t.match is not None]
-        return [p for p in (first, second) if p]
-
-
-def _config_fields() -> dict[str, Any]:
-    """TrainConfig's fields and their defaults."""
-    from mapreplay.config import TrainConfig
-
-    return {
-        f.name: (f.default if f.default is not dataclasses.MISSING else None)
-        for f in dataclasses.fields(TrainConfig)
-    }
-
-
-def _seeds(value: Any, where: str) -> list[int]:
-    if isinstance(value, bool):
-        raise SweepError(f"{where}: seeds must be a count or a list of integers; got {value!r}")
-    if isinstance(value, int):
-        if value < 1:
-            raise SweepError(f"{where}: seeds = {value}; need at least one")
-        return list(range(value))
-    if isinstance(value, list) and value and all(isinstance(s, int) and s >= 0 for s in value):
-        if len(set(value)) != len(value):
-            raise SweepError(f"{where}: seeds {value} repeat a seed")
-        return list(value)
-    raise SweepError(f"{where}: seeds must be a count or a list of integers; got {value!r}")
-
-
-def _parse_match(value: Any, where: str) -> Match | None:
-    if isinstance(value, str) and value.startswith(MATCH_BYTES_PREFIX):
-        name = value[len(MATCH_BYTES_PREFIX) :]
-        if not _NAME.match(name):
-            raise SweepError(
-                f"{where}: capacity = {value!r}; expected 'match-bytes:<setting>' (always per seed)"
-            )
-        return Match(name, per_seed=True, bytes=True)
-    if not (isinstance(value, str) and value.startswith(MATCH_PREFIX)):
-        return None
-    rest = value[len(MATCH_PREFIX) :]
-    per_seed = rest.endswith(":" + PER_SEED)
-    name = rest[: -len(PER_SEED) - 1] if per_seed else rest
-    if not _NAME.match(name):
-        raise SweepError(f"{where}: capacity = {value!r}; expected 'match:<setting>[:per-seed]'")
-    return Match(name, per_seed)
-
-
-def load_sweep(path: str | os.PathLike[str], storage: str | os.PathLike[str] = DEFAULT_STORAGE) -> Sweep:
-    """Read a sweep file and expand its grid (results under ``storage``, made absolute)."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except OSError as exc:
-        raise SweepError(f"cannot read the sweep file {path}: {exc.strerror or exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise SweepError(f"{path}: not a text file in UTF-8, as TOML must be ({exc})") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{path}: not valid TOML ({exc})") from exc
-    return build_sweep(data, storage, name=path.stem, source=path)
-
-
-def build_sweep(
-    data: dict[str, Any],
-    storage: str | os.PathLike[str] = DEFAULT_STORAGE,
-    name: str = "sweep",
-    source: Path | None = None,
-) -> Sweep:
-    """Expand the grid of a parsed sweep file (see the module docstring for the format)."""
-    from mapreplay.config import default_sampling
-
-    where = str(source or name)
-    known = {"name", "results", "seeds", "base", "settings", "description"}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise SweepError(f"{where}: unknown top-level keys {unknown}; expected {sorted(known)}")
-    name = str(data.get("name", name))
-    results_name = str(data.get("results", name))
-    if not _NAME.match(name) or not all(_NAME.match(p) for p in Path(results_name).parts):
-        raise SweepError(f"{where}: name and results may use only letters, digits, . _ -")
-    results = (Path(storage) / results_name).resolve()
-    fields = _config_fields()
-    base = data.get("base", {})
-    if not isinstance(base, dict):
-        raise SweepError(f"{where}: base must be a table of TrainConfig settings ([base]); got {base!r}")
-    base = dict(base)
-    seeds = _seeds(data.get("seeds", 1), where)
-
-    def check_keys(table: dict[str, Any], what: str, extra: set[str]) -> None:
-        bad = sorted(set(table) - set(fields) - extra)
-        if bad:
-            raise SweepError(f"{where}: {what}: {bad} are not TrainConfig settings")
-        owned = sorted(set(table) & set(SWEEP_OWNED))
-        if owned:
-            raise SweepError(f"{where}: {what}: {owned} are set by the sweep (use `seeds`)")
-
-    check_keys(base, "[base]", set())
-    settings = data.get("settings")
-    if not isinstance(settings, list) or not settings:
-        raise SweepError(f"{where}: no [[settings]]; a sweep needs at least one")
-    trials: list[Trial] = []
-    names: list[str] = []
-    seen: set[Path] = set()
-    for i, raw in enumerate(settings):
-        if not isinstance(raw, dict):
-            raise SweepError(f"{where}: settings[{i}] must be a table ([[settings]]); got {raw!r}")
-        s = dict(raw)
-        sname = s.pop("name", None)
-        what = f"settings[{i}]" + (f" ({sname})" if sname else "")
-        if not isinstance(sname, str) or not _NAME.match(sname):
-            raise SweepError(f"{where}: {what}: needs a name of letters, digits, . _ -")
-        s_seeds = _seeds(s.pop("seeds"), f"{where}: {what}") if "seeds" in s else seeds
-        check_keys(s, what, set())
-        merged = {**base, **s}
-        match = _parse_match(merged.get("capacity"), f"{where}: {what}")
-        if match is not None:
-            merged.setdefault("memory", "fifo")
-            allowed = MATCHED_MEMORIES[match.bytes]
-            if merged["memory"] not in allowed:
-                raise SweepError(
-                    f"{where}: {what}: capacity = {merged['capacity']!r} is for memory = "
-                    f"{' or '.join(repr(m) for m in allowed)}; got {merged['memory']!r}"
-                )
-            merged["capacity"] = fields["capacity"]  # a placeholder until it is resolved
-        envs = merged.pop("env", fields["env"])
-        env_list = envs if isinstance(envs, list) else [envs]
-        if not env_list:
-            raise SweepError(f"{where}: {what}: env = [] names no environment; give an id or a list of ids")
-        bad_env = [e for e in env_list if not isinstance(e, str) or not e]
-        if bad_env:
-            raise SweepError(f"{where}: {what}: env must be an environment id or a list of ids; "
-                             f"got {envs!r}")
-        for env in env_list:
-            for seed in s_seeds:
-                cfg = {**fields, **merged, "env": env, "seed": seed, "progress": False,
-                       "torch_threads": 1}  # fmt: skip
-                if cfg["sampling"] is None:  # what the run will record (TrainConfig resolves it)
-                    cfg["sampling"] = default_sampling(cfg["variant"])
-                memory = cfg["memory"]
-                run_name = f"{env_slug(env)}__{memory}__{seed}"
-                cfg["runs_dir"] = str(results / sname)
-                cfg["run_name"] = run_name
-                _check_config(cfg, f"{where}: {what}")
-                run_dir = results / sname / run_name
-                if run_dir in seen:
-                    raise SweepError(f"{where}: {what}: {sname}/{run_name} appears twice")
-                seen.add(run_dir)
-                trials.append(Trial(sname, env, seed, cfg, run_dir, match))
-        names.append(sname)
-    if len(set(names)) != len(names):
-        dup = sorted({n for n in names if names.count(n) > 1})
-        raise SweepError(f"{where}: setting names {dup} are used twice")
-    for t in trials:
-        if t.match is not None:
-            target = [u for u in trials if u.setting == t.match.setting]
-            if not target:
-                raise SweepError(f"{where}: {t.setting}: matches {t.match.setting!r}, not a setting")
-            if target[0].match is not None:
-                raise SweepError(f"{where}: {t.setting}: matches another matched setting")
-    return Sweep(name, results, trials, source, names)
-
-
-def _check_config(cfg: dict[str, Any], where: str) -> None:
-    """A trial's whole configuration, checked as ``train`` will check it (all but the
-    environment, which is made only when the trial runs): ``SweepError`` before anything runs."""
-    from mapreplay.config import TrainConfig
-
-    try:
-        TrainConfig.from_dict(cfg).validate(check_env=False)
-    except (TypeError, ValueError) as exc:
-        raise SweepError(f"{where}: {exc}") from exc
+__all__ = [
+    "DEFAULT_RUNNER", "DEFAULT_STORAGE", "MATCHED_MEMORIES", "MATCH_BYTES_PREFIX", "MATCH_PREFIX",
+    "MAX_RAY_TEMP_LEN", "PER_SEED", "SWEEP_OWNED", "LocalBackend", "Match", "Outcome", "RayBackend",
+    "Sweep", "SweepError", "SweepReport", "Trial", "build_sweep", "capacity_note", "check_same_config",
+    "execute_trial", "load_sweep", "ray_temp_dir", "resolve_matches", "run_sweep", "run_train",
+    "trial_meta", "trial_payload",
+]  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------
@@ -414,11 +190,11 @@ def check_same_config(t: Trial) -> None:
     changed sweep file (or two sweeps sharing ``results`` but not their meaning) is an error, not
     a silent reuse."""
     saved = run_config(read_json(t.run_dir / CONFIG_FILE))
-    skip = PLUMBING | (GWR_ONLY if t.config.get("memory", "gwr") != "gwr" else set())
-    diff = [
+    diff = [  # what changes results (mapreplay.rundir.changes_results); a matched capacity aside
         k
         for k, v in t.config.items()
-        if k not in skip and k in saved and not (k == "capacity" and t.match is not None) and saved[k] != v
+        if changes_results(k, t.config) and k in saved and not (k == "capacity" and t.match is not None)
+        and saved[k] != v
     ]
     if diff:
         raise SweepError(
@@ -461,12 +237,12 @@ def execute_trial(payload: dict[str, Any]) -> dict[str, Any]:
             pass
         run_dir.mkdir(parents=True, exist_ok=True)
         if payload["meta"] is not None:
-            write_json_atomic(run_dir / SWEEP_META_FILE, payload["meta"])
+            write_json(run_dir / SWEEP_META_FILE, payload["meta"], sort_keys=True)
         _load_runner(payload["runner"])(payload["config"], str(run_dir))
         if not is_complete(run_dir):
             raise RuntimeError(f"{run_dir}: the runner returned but the run is not finished")
     elif payload["meta"] is not None and not (run_dir / SWEEP_META_FILE).exists():
-        write_json_atomic(run_dir / SWEEP_META_FILE, payload["meta"])
+        write_json(run_dir / SWEEP_META_FILE, payload["meta"], sort_keys=True)
     rows = load_run(run_dir).rows
     last = rows[-1] if rows else {}
     return {
@@ -475,120 +251,6 @@ def execute_trial(payload: dict[str, Any]) -> dict[str, Any]:
         "memory_size": last.get("memory_size", math.nan),
         "wall_s": last.get("wall_s", math.nan),
     }
-
-
-def _ray_trial(params: dict[str, Any], payloads: dict[str, dict[str, Any]]) -> None:
-    """The Ray Tune function trainable: one trial (``params["trial"]``, its id), reported once at
-    its end."""
-    from ray import tune
-
-    tune.report(execute_trial(payloads[params["trial"]]))
-
-
-# ---------------------------------------------------------------------------------------------
-# backends
-
-
-def ray_temp_dir(results: Path, pid: int | None = None) -> Path:
-    """A short temp dir of this sweep's own Ray: one per results folder and driver process."""
-    tag = hashlib.sha1(f"{results}:{pid or os.getpid()}".encode()).hexdigest()[:8]
-    base = Path("/tmp") if Path("/tmp").is_dir() else Path(os.path.realpath(os.sep))
-    return base / f"mr-ray-{tag}"
-
-
-def _require_ray() -> Any:
-    try:
-        import ray
-        from ray import tune  # noqa: F401
-    except ImportError as exc:
-        raise SweepError(
-            "this needs Ray Tune: pip install 'mapreplay[sweep]' (or run with --local to go without Ray)"
-        ) from exc
-    return ray
-
-
-class RayBackend:
-    def __init__(
-        self,
-        address: str | None,
-        num_cpus: int | None,
-        temp_dir: Path,
-        max_failures: int,
-        verbose: int,
-    ):
-        self.address, self.num_cpus, self.temp_dir = address, num_cpus, temp_dir
-        self.max_failures, self.verbose = max_failures, verbose
-        self.started_here = False
-
-    def __enter__(self) -> RayBackend:
-        ray = _require_ray()
-        if ray.is_initialized():  # a caller's Ray (the tests start one per module)
-            return self
-        if self.address:
-            ray.init(address=self.address, log_to_driver=self.verbose > 0)
-        else:
-            if len(str(self.temp_dir)) > MAX_RAY_TEMP_LEN:
-                raise SweepError(
-                    f"Ray temp dir {self.temp_dir} is longer than {MAX_RAY_TEMP_LEN} characters; "
-                    "Ray's socket paths would pass the 107-character limit"
-                )
-            ray.init(
-                address="local",  # never join another Ray on this machine
-                num_cpus=self.num_cpus or os.cpu_count(),
-                _temp_dir=str(self.temp_dir),
-                include_dashboard=False,
-                log_to_driver=self.verbose > 0,
-            )
-        self.started_here = True
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        if self.started_here:
-            import ray
-
-            ray.shutdown()
-            if not self.address and exc[0] is None:
-                shutil.rmtree(self.temp_dir, ignore_errors=True)  # kept for a post-mortem
-
-    def run(self, sweep: Sweep, payloads: list[dict[str, Any]], phase: int) -> Outcome:
-        from ray import tune
-
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        by_id = {p["id"]: p for p in payloads}
-        tuner = tune.Tuner(
-            tune.with_resources(tune.with_parameters(_ray_trial, payloads=by_id), {"cpu": 1}),
-            # the grid is the trial ids (what Tune's tables show); the payloads travel beside
-            param_space={"trial": tune.grid_search(list(by_id))},
-            tune_config=tune.TuneConfig(
-                num_samples=1,
-                trial_name_creator=lambda tr: _trial_name(tr.config["trial"]),
-                trial_dirname_creator=lambda tr: f"{_trial_name(tr.config['trial'])}_{tr.trial_id}",
-            ),
-            run_config=tune.RunConfig(
-                name=f"{sweep.name}-phase{phase}-{stamp}",
-                storage_path=str(sweep.results / "_tune"),
-                failure_config=tune.FailureConfig(max_failures=self.max_failures),
-                verbose=self.verbose,
-            ),
-        )
-        grid = tuner.fit()
-        out = Outcome()
-        for i in range(len(grid)):
-            res = grid[i]
-            tid = res.config["trial"] if res.config else "?"
-            if res.error is not None:
-                out.failed[tid] = f"{type(res.error).__name__}: {res.error}".splitlines()[0]
-        for tid, p in by_id.items():
-            if is_complete(Path(p["run_dir"])):
-                out.ran.append(tid)
-            elif tid not in out.failed:
-                # Tune stops its trials on Ctrl-C and returns; their folders are simply unfinished
-                out.interrupted = True
-        return out
-
-
-def _trial_name(trial_id: str) -> str:
-    return trial_id.replace("/", "__")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -614,10 +276,7 @@ def _resume_note(run_dir: Path) -> str:
     again."""
     if not (run_dir / CONFIG_FILE).exists():
         return "new"
-    try:
-        ckpt = read_json(run_dir / STATE_FILE).get("checkpoint")
-    except (OSError, ValueError):
-        ckpt = None
+    ckpt = state_of(run_dir).get("checkpoint")
     if ckpt:
         return f"continues from {ckpt}"
     return f"starts again: no checkpoint (had logged step {last_timestep(run_dir)})"

@@ -4,7 +4,6 @@ FIFO side by side, through the sweep's local backend)."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -17,6 +16,14 @@ import tyro
 from mapreplay.cli._args import UsageError, parse
 from mapreplay.cli.tools import mb
 from mapreplay.config import TrainConfig
+from mapreplay.rundir import (
+    METRICS_FILE,
+    SUMMARY_FILE,
+    TIME_KEYS,
+    RunFolderError,
+    read_metrics,
+    read_summary,
+)
 
 EXIT_INTERRUPTED = 130
 COMPARED: tuple[Literal["gwr", "fifo"], ...] = ("gwr", "fifo")
@@ -100,12 +107,12 @@ def _interrupted(exc: Any) -> int:
 
 
 def print_summary(run_dir: Path) -> None:
-    path = Path(run_dir) / "summary.json"
+    path = Path(run_dir) / SUMMARY_FILE
     if not path.exists():
         print(f"run folder: {run_dir}")
         return
     try:
-        s = json.loads(path.read_text())
+        s = read_summary(run_dir)
         unit = "nodes" if s["memory"] == "gwr" else "rows"
         split = ", ".join(f"{k[:-2]} {v:.0f} s" for k, v in s["time_split_s"].items())
         lines = [
@@ -145,7 +152,7 @@ class Compare(TrainConfig):
         return list(args), []
 
     def run(self, given: Mapping[str, str], rest: Sequence[str]) -> int:
-        from mapreplay.results import env_slug
+        from mapreplay.rundir import env_slug
         from mapreplay.sweep import LocalBackend, Trial, trial_payload
         from mapreplay.sweep import Sweep as Grid
 
@@ -188,28 +195,30 @@ class Compare(TrainConfig):
 
 
 def _echo_new_rows(mem: str, run_dir: Path, seen: int, t0: float) -> int:
-    path = run_dir / "metrics.csv"
-    if not path.exists():
+    """Print the rows of ``run_dir``'s ``metrics.csv`` after the first ``seen`` (a row being
+    written waits for the next call); how many have been printed."""
+    if not (run_dir / METRICS_FILE).exists():
         return seen
-    lines = path.read_text().splitlines()[1:]
-    for line in lines[seen:]:
-        f = line.split(",")
-        if len(f) < 7:
-            return seen  # a row being written
-        unit = "nodes" if mem == "gwr" else "rows"
+    try:
+        rows = read_metrics(run_dir, partial=True)
+    except RunFolderError:  # the header being written
+        return seen
+    unit = "nodes" if mem == "gwr" else "rows"
+    for row in rows[seen:]:
         print(
-            f"[{time.perf_counter() - t0:5.0f} s] {mem:4s} step {int(f[0]):7d}  return "
-            f"{float(f[1]):7.1f}  memory {int(f[3]):7d} {unit:5s} {mb(float(f[4])):>10s}",
+            f"[{time.perf_counter() - t0:5.0f} s] {mem:4s} step {int(row['timestep']):7d}  return "
+            f"{row['eval_return_mean']:7.1f}  memory {int(row['memory_size']):7d} {unit:5s} "
+            f"{mb(row['memory_bytes']):>10s}",
             flush=True,
         )
-        seen += 1
-    return seen
+    return max(seen, len(rows))
 
 
-def print_comparison(gwr_dir: Path, fifo_dir: Path, elapsed: float | None = None) -> None:
-    """The side-by-side summary of a GWR-R and a FIFO run with the GWR-R / FIFO ratios."""
-    g = json.loads((Path(gwr_dir) / "summary.json").read_text())
-    f = json.loads((Path(fifo_dir) / "summary.json").read_text())
+def print_comparison(gwr_dir: Path, fifo_dir: Path, elapsed: float | None = None,
+                     time_split: bool = False) -> None:
+    """The side-by-side summary of a GWR-R and a FIFO run with the GWR-R / FIFO ratios
+    (``time_split``: each part of the wall time, not only the memory's)."""
+    g, f = read_summary(Path(gwr_dir)), read_summary(Path(fifo_dir))
 
     def ratio(a: float, b: float) -> str:
         return f"{a / b:.2f}" if b else "n/a"
@@ -225,10 +234,15 @@ def print_comparison(gwr_dir: Path, fifo_dir: Path, elapsed: float | None = None
          ratio(g["memory_bytes"], f["memory_bytes"])),
         ("wall time", f"{g['wall_s']:.0f} s", f"{f['wall_s']:.0f} s",
          ratio(g["wall_s"], f["wall_s"])),
-        ("  of which memory add+sample",
-         f"{g['time_split_s']['mem_add_s'] + g['time_split_s']['mem_sample_s']:.0f} s",
-         f"{f['time_split_s']['mem_add_s'] + f['time_split_s']['mem_sample_s']:.0f} s", ""),
     ]
+    if time_split:
+        gs, fs = g["time_split_s"], f["time_split_s"]
+        rows += [(f"  of which {key[:-2]}", f"{gs[key]:.1f} s", f"{fs[key]:.1f} s", ratio(gs[key], fs[key]))
+                 for key in TIME_KEYS]
+    else:
+        rows.append(("  of which memory add+sample",
+                     f"{g['time_split_s']['mem_add_s'] + g['time_split_s']['mem_sample_s']:.0f} s",
+                     f"{f['time_split_s']['mem_add_s'] + f['time_split_s']['mem_sample_s']:.0f} s", ""))
     print()
     print(f"{g['env']}, {g['timesteps']} steps, seed {g['seed']}")
     print(f"{'':32s}{'GWR-R':>12s}{'FIFO':>12s}{'GWR-R/FIFO':>12s}")
