@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mapreplay.config import GWR_KEYS, TrainConfig, env_spaces, make_memory
-from mapreplay.memory import FIFOReplay, GWRReplay, ReservoirReplay
+from mapreplay.memory import FIFOReplay, GWRParams, GWRReplay, ReservoirReplay
 
 
 def test_defaults_are_the_papers():
@@ -33,7 +33,7 @@ def test_gwr_keys_match_the_memorys_keywords():
 
     params = inspect.signature(GWRReplay.__init__).parameters
     assert set(GWR_KEYS) == {k for k in params if k not in ("self", "state_dim", "action_dim", "seed")}
-    fields = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+    fields = {f.name: f.default for f in dataclasses.fields(GWRParams)}  # TrainConfig.gwr's
     for k in GWR_KEYS:  # same defaults as the memory's own (sampling: None, the variant's)
         assert fields[k] == params[k].default
     # and the same values once resolved: a default config builds the default map

@@ -1,19 +1,26 @@
-"""Every setting of one training run, in one flat dataclass (tyro turns it into the flags of
-``mapreplay train``). Defaults are the paper's (Table 1, Algorithm 1, Section 5.1)."""
+"""Every setting of one training run, in one dataclass (tyro turns it into the flags of
+``mapreplay train``). Defaults are the paper's (Table 1, Algorithm 1, Section 5.1).
+
+The GWR-R parameters are :class:`~mapreplay.memory.params.GWRParams`, nested as ``cfg.gwr``;
+they stay flat everywhere else: in the flags (``--activation-threshold``), in ``config.json``
+(:meth:`TrainConfig.to_dict`), in sweep files, and as keywords and attributes of the config
+(``TrainConfig(activation_threshold=0.9).activation_threshold``)."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
+
+import tyro
+
+from mapreplay.memory.base import ReplayMemory
+from mapreplay.memory.params import GWR_KEYS, GWRParams
 
 MEMORIES = ("gwr", "fifo", "reservoir")
 AGENTS = ("ddpg", "sb3-ddpg", "sb3-td3", "sb3-sac")  # sb3-*: Stable-Baselines3's, in this loop
-
-# the GWRReplay keyword arguments, in its signature's order, under the same names here
-from mapreplay.memory.base import ReplayMemory  # noqa: E402
-from mapreplay.memory.params import GWR_KEYS  # noqa: E402
 
 
 @dataclass
@@ -57,39 +64,9 @@ class TrainConfig:
     expl_noise: float = 0.1
     """Std of the Gaussian exploration noise, as a fraction of the action range's half-width."""
 
-    # --- GWR-R (Table 1; names as GWRReplay's keywords) -----------------------------------
-    activation_threshold: float = 0.95
-    """a_T: insert a node when the BMU's activation is below this (GWR-R only)."""
-    habituation_threshold: float = 0.8
-    """h_T: ...and the BMU's habituation is at most this (GWR-R only)."""
-    tau_b: float = 0.3
-    """Habituation rate of the BMU."""
-    tau_n: float = 0.1
-    """Habituation rate of the BMU's neighbours."""
-    kappa: float = 1.05
-    """Habituation shape; h converges to 1 - 1/kappa."""
-    phi: float = 0.7
-    """Averaging weight of new action / reward / done values (Eqs. 1, 4, 5)."""
-    context_depth: int = 4
-    """K: temporal context vectors per node (0 = plain GWR)."""
-    beta: float = 0.7
-    """Context blending factor of the global context."""
-    max_edge_age: int = 10
-    """Neighbourhood edges older than this are removed."""
-    eps_b: float = 0.1
-    """Learning rate of the BMU."""
-    eps_n: float = 0.001
-    """Learning rate of the BMU's neighbours."""
-    remove_isolated_nodes: bool = False
-    """Remove nodes left without neighbourhood edges (Algorithm 2 l. 14; off as published)."""
-    sampling: Literal["uniform-node", "edge-count"] | None = None
-    """GWR-R sampling: uniform-node (paper text) or edge-count (authors' code); unset: the variant's."""
-    strict_habituation: bool = False
-    """Insert only when h_b < h_T (the paper's text) instead of <= (Algorithm 2)."""
-    context_dtype: Literal["float16", "float32"] = "float32"
-    """Storage of the node contexts: float16 halves them (positions etc. stay float32)."""
-    variant: Literal["paper", "authors-code"] = "paper"
-    """GWR-R as the paper states it, or as the authors' published code behaves (docs/algorithm.md)."""
+    # --- GWR-R (Table 1): GWRParams's fields, flat flags (--activation-threshold) --------
+    gwr: Annotated[GWRParams, tyro.conf.OmitArgPrefixes] = dataclasses.field(default_factory=GWRParams)
+    """The GWR-R parameters (mapreplay.memory.params.GWRParams); flat in flags and config.json."""
 
     # --- FIFO and reservoir -----------------------------------------------------------------
     capacity: int = 1_000_000
@@ -112,22 +89,33 @@ class TrainConfig:
     # ----------------------------------------------------------------------------------------
 
     def __post_init__(self) -> None:
-        if self.sampling is None:  # recorded as what the run uses
-            self.sampling = default_sampling(self.variant)  # type: ignore[assignment]
+        if isinstance(self.gwr, dict):  # from_dict's nested form, or a caller's
+            self.gwr = GWRParams.from_dict(self.gwr)
+        if isinstance(self.gwr, GWRParams) and self.gwr.sampling is None:  # recorded as what the run uses
+            sampling: Any = default_sampling(self.gwr.variant)
+            self.gwr = dataclasses.replace(self.gwr, sampling=sampling)
 
     def gwr_kwargs(self) -> dict[str, Any]:
         """The GWRReplay keyword arguments of this config (without seed)."""
-        return {k: getattr(self, k) for k in GWR_KEYS}
+        return self.gwr.to_dict()
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """Every setting, flat (the GWR-R ones where ``gwr`` stands): ``config.json``'s form."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            if f.name == "gwr":
+                out |= self.gwr_kwargs()
+            else:
+                out[f.name] = getattr(self, f.name)
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        """A config from :meth:`to_dict` output; unknown keys are an error (a typo is not a
-        setting)."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
+        """A config from :meth:`to_dict` output (flat), or with the GWR-R settings nested under
+        ``"gwr"``; unknown keys are an error (a typo is not a setting)."""
+        names = {f.name for f in dataclasses.fields(cls)} | set(GWR_KEYS)
+        nested = data["gwr"] if isinstance(data.get("gwr"), dict) else {}
+        unknown = sorted(set(data) - names) + sorted(f"gwr.{k}" for k in set(nested) - set(GWR_KEYS))
         if unknown:
             raise ValueError(f"unknown TrainConfig settings: {', '.join(unknown)}")
         return cls(**data)
@@ -165,6 +153,8 @@ class TrainConfig:
         for name in ("actor_lr", "critic_lr"):
             _in_range(name, getattr(self, name), 0.0, math.inf, low_open=True)
         _in_range("critic_weight_decay", self.critic_weight_decay, 0.0, math.inf)
+        if not isinstance(self.gwr, GWRParams):
+            raise ValueError(f"gwr must be GWRParams; got {type(self.gwr).__name__}")
         _check_gwr(self)  # GWRReplay judges its own keywords: one source of truth
         run_name = self.run_name
         if run_name is not None and (not run_name or "/" in run_name or run_name in (".", "..")):
@@ -172,6 +162,47 @@ class TrainConfig:
         if check_env:
             env_spaces(self.env)
         return self
+
+
+def _flat_gwr_keywords(init: Any) -> Any:
+    """``TrainConfig.__init__`` that also takes the GWR-R settings as keywords of their own
+    (``TrainConfig(activation_threshold=0.9)``, ``dataclasses.replace(cfg, variant=...)``), laid
+    over ``gwr`` (a :class:`GWRParams` or its dict)."""
+
+    @functools.wraps(init)
+    def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
+        flat = {k: kwargs.pop(k) for k in GWR_KEYS if k in kwargs}
+        if flat:
+            gwr = kwargs.get("gwr", GWRParams())
+            gwr = GWRParams.from_dict(gwr) if isinstance(gwr, dict) else gwr
+            kwargs["gwr"] = dataclasses.replace(gwr, **flat)
+        init(self, *args, **kwargs)
+
+    return __init__
+
+
+def _gwr_attribute(key: str) -> property:
+    def get(self: TrainConfig) -> Any:
+        return getattr(self.gwr, key)
+
+    return property(get, doc=f"``gwr.{key}`` (read-only: GWRParams is frozen)")
+
+
+setattr(TrainConfig, "__init__", _flat_gwr_keywords(TrainConfig.__init__))  # noqa: B010
+for _key in GWR_KEYS:  # cfg.activation_threshold is cfg.gwr.activation_threshold
+    setattr(TrainConfig, _key, _gwr_attribute(_key))
+
+
+def flat_defaults() -> dict[str, Any]:
+    """Every setting with its default, flat, before :class:`TrainConfig` resolves anything
+    (``sampling`` is None: the variant's): what a sweep file's keys may be."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(TrainConfig):
+        if f.name == "gwr":
+            out |= GWRParams().to_dict()
+        else:
+            out[f.name] = f.default if f.default is not dataclasses.MISSING else None
+    return out
 
 
 def default_sampling(variant: Any) -> str | None:

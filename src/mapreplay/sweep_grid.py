@@ -80,15 +80,10 @@ class Sweep:
 
 
 def _config_fields() -> dict[str, Any]:
-    """TrainConfig's fields and their defaults."""
-    import dataclasses
+    """TrainConfig's settings (flat: the GWR-R ones are GWRParams's) and their defaults."""
+    from mapreplay.config import flat_defaults
 
-    from mapreplay.config import TrainConfig
-
-    return {
-        f.name: (f.default if f.default is not dataclasses.MISSING else None)
-        for f in dataclasses.fields(TrainConfig)
-    }
+    return flat_defaults()
 
 
 def _seeds(value: Any, where: str) -> list[int]:

@@ -35,6 +35,11 @@ class _Arg:
     choices: tuple[str, ...] = ()
     none_ok: bool = False  # "None" is a value (an optional field)
     required: bool = False
+    setting: str = ""  # a nested dataclass's field it sets (OmitArgPrefixes); "": ``field`` itself
+
+    @property
+    def name(self) -> str:
+        return self.setting or self.field
 
     def check(self, value: str, flag: str) -> None:
         if self.none_ok and value == "None":
@@ -87,12 +92,30 @@ def _arg(f: dataclasses.Field[Any], hint: Any) -> list[tuple[str, _Arg]]:
     return [(flag, _Arg(f.name, flag, nargs, kind, choices, none_ok, required))]
 
 
+def _nested(hint: Any) -> type | None:
+    """The dataclass of a field whose flags tyro makes without its name as prefix
+    (``Annotated[GWRParams, tyro.conf.OmitArgPrefixes]``: ``--activation-threshold``)."""
+    if get_origin(hint) is not Annotated:
+        return None
+    inner, *markers = get_args(hint)
+    if dataclasses.is_dataclass(inner) and any(m is tyro.conf.OmitArgPrefixes for m in markers):
+        return inner if isinstance(inner, type) else None
+    return None
+
+
 def _spec(cls: type) -> tuple[dict[str, _Arg], list[_Arg]]:
-    """``cls``'s flags by name, and its positional arguments in order."""
+    """``cls``'s flags by name, and its positional arguments in order (a nested dataclass's
+    flags, :func:`_nested`, under the field that holds it)."""
     hints = typing.get_type_hints(cls, include_extras=True)
     flags: dict[str, _Arg] = {}
     positional: list[_Arg] = []
     for f in dataclasses.fields(cls):
+        nested = _nested(hints[f.name])
+        if nested is not None:
+            inner, _ = _spec(nested)
+            flags |= {name: dataclasses.replace(arg, field=f.name, setting=arg.name)
+                      for name, arg in inner.items()}
+            continue
         for name, arg in _arg(f, hints[f.name]):
             if name.startswith("--"):
                 flags[name] = arg
@@ -129,7 +152,7 @@ def _check(cls: type, args: list[str]) -> dict[str, str]:
         if arg is None:
             unknown.append(token)
             continue
-        given.setdefault(arg.field, flag)
+        given.setdefault(arg.name, flag)
         if arg.nargs == 0:
             if eq:
                 raise UsageError(f"{flag} takes no value; got {token!r}")
@@ -155,11 +178,11 @@ def _check(cls: type, args: list[str]) -> dict[str, str]:
             arg.check(value, flag)
     for arg, value in zip(positional, values):
         arg.check(value, arg.flag)
-        given[arg.field] = value
+        given[arg.name] = value
     unknown += values[len(positional) :]
     if unknown:
         raise UsageError(f"Unrecognized options: {' '.join(unknown)}")
-    missing = [a.flag for a in [*flags.values(), *positional] if a.required and a.field not in given]
+    missing = [a.flag for a in [*flags.values(), *positional] if a.required and a.name not in given]
     if missing:
         raise UsageError(f"the following arguments are required: {', '.join(dict.fromkeys(missing))}")
     return given

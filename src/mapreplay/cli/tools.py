@@ -47,8 +47,10 @@ class Demo:
         limit_threads(1)  # as a training run: one BLAS thread
 
         from mapreplay.config import TrainConfig, env_spaces, make_memory
+        from mapreplay.memory.params import GWRParams
 
-        cfg = TrainConfig(env=self.env, activation_threshold=self.activation_threshold, seed=self.seed)
+        cfg = TrainConfig(env=self.env, gwr=GWRParams(activation_threshold=self.activation_threshold),
+                          seed=self.seed)
         try:
             cfg.validate(check_env=False)
             d, a = env_spaces(self.env)

@@ -165,7 +165,7 @@ class Compare(TrainConfig):
                   for m in COMPARED]
         print(
             f"mapreplay compare: {cfg.env}, {cfg.max_timesteps} steps, seed {cfg.seed}, "
-            f"a_T {cfg.activation_threshold}; runs in {cfg.runs_dir}/",
+            f"a_T {cfg.gwr.activation_threshold}; runs in {cfg.runs_dir}/",
             flush=True,
         )
         t0 = time.perf_counter()

@@ -19,7 +19,6 @@ project's loop instead, through :class:`~mapreplay.integrations.sb3_agent.SB3Age
 
 from __future__ import annotations
 
-import inspect
 import os
 import time
 from collections.abc import Callable, Mapping
@@ -43,16 +42,14 @@ except ImportError as exc:  # the sb3 extra is optional
     ) from exc
 
 from mapreplay.memory.gwr import GWRReplay
+from mapreplay.memory.params import GWR_KEYS
 
 __all__ = ["ALGOS", "GWR_KEYWORDS", "GWRReplayBuffer", "SB3Agent", "StepCallback",  # noqa: F822
            "UnknownKeywordError", "algo_class", "load_replay_buffer", "load_sb3", "make_sb3_model",
            "memory_stats", "save_sb3"]
 
-# the GWRReplay keywords the buffer accepts (its keyword-only parameters, seed included)
-GWR_KEYWORDS: tuple[str, ...] = tuple(
-    name for name, p in inspect.signature(GWRReplay.__init__).parameters.items()
-    if p.kind is inspect.Parameter.KEYWORD_ONLY
-)
+# the GWRReplay keywords the buffer accepts: GWRParams's (mapreplay.memory.params), and the seed
+GWR_KEYWORDS: tuple[str, ...] = (*GWR_KEYS, "seed")
 
 # ReplayBuffer's row arrays: the map has none
 ROW_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
