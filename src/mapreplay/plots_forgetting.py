@@ -94,7 +94,7 @@ def table5(runs: list[Run], labels: dict[str, str], root: Path) -> pd.DataFrame:
 
 
 def markdown(table: pd.DataFrame) -> str:
-    from mapreplay.plots import _md_table, fmt_bytes, fmt_num, fmt_pm
+    from mapreplay.plots_report import fmt_bytes, fmt_num, fmt_pm, md_table
 
     if table.empty:
         return ""
@@ -121,7 +121,7 @@ def markdown(table: pd.DataFrame) -> str:
             "(mean ± std over seeds; the fraction only for runs whose task-A return at the switch is "
             "positive).",
             "",
-            _md_table(header, rows),
+            md_table(header, rows),
             "",
         ]
     return "\n".join(parts)
