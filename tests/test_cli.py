@@ -148,7 +148,7 @@ def test_the_entry_point_is_installed():
 
 @pytest.mark.parametrize("agent", ["sb3-td3", "sb3-sac", "sb3-ddpg"])
 def test_train_sb3_agents_through_the_command_line(tmp_path, agent):
-    # issue 5: SB3's learners in the same loop, memory and run folder; resumable and seeded
+    # SB3's learners in the same loop, memory and run folder; resumable and seeded
     base = ["train", "--env", "InvertedPendulum-v5", "--agent", agent, "--memory", "gwr",
             "--runs-dir", str(tmp_path), *FLAGS]
     first = mapreplay(*base, "--run-name", "a")

@@ -1,4 +1,4 @@
-"""The Stable-Baselines3 plug-in (issue 5): GWRReplayBuffer inside SB3's DDPG, TD3 and SAC.
+"""The Stable-Baselines3 plug-in: GWRReplayBuffer inside SB3's DDPG, TD3 and SAC.
 
 Exact values come from an "exact" map: activation_threshold = habituation_threshold = 1 and
 context_depth = 0 make every distinct state its own node at exactly that position, so every
