@@ -388,10 +388,8 @@ class _Run:
         self._finish()
 
     def _new_episode(self) -> None:
-        end_chain = getattr(self.memory, "end_chain", None)  # GWR-R's (FIFO and reservoir keep no chain)
-        if end_chain is not None:  # GWR-R: say so rather than rely on its state comparison
-            with self.timer("mem_add_s"):
-                end_chain()
+        with self.timer("mem_add_s"):  # the map ends its chain (FIFO and reservoir keep none)
+            self.memory.end_chain()
         with self.timer("env_s"):
             self.episode_start = {"rng": checkpoint.rng_state(self.env.unwrapped.np_random)}
             self.state, _ = self.env.reset()

@@ -63,6 +63,9 @@ class ReplayMemory(Protocol):
 
     def add(self, state: Any, action: Any, next_state: Any, reward: float, done: float) -> None: ...
 
+    def end_chain(self, chain: int = 0) -> None:
+        """The episode of ``chain`` ended (a truncation, say): its next state starts a new one."""
+
     def sample(self, batch_size: int) -> Batch: ...
 
     def __len__(self) -> int: ...

@@ -17,6 +17,7 @@ from mapreplay.memory.base import (
     MemoryFileError,
     check_batch_size,
     check_capacity,
+    check_chain,
     check_dim,
     check_done,
     check_format_version,
@@ -93,6 +94,11 @@ class FIFOReplay:
         self.rows.put(self.ptr, s, a, s2, r, d, self.size)
         self.ptr = (self.ptr + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
+
+    def end_chain(self, chain: int = 0) -> None:
+        """An episode ended (the loop says so to every memory): rows keep no chain, so nothing
+        changes; ``chain`` is checked as the map checks it."""
+        check_chain(chain)
 
     def sample(self, batch_size: int) -> Batch:
         """``batch_size`` rows drawn uniformly with replacement."""

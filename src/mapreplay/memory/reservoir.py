@@ -17,6 +17,7 @@ from mapreplay.memory.base import (
     MemoryFileError,
     check_batch_size,
     check_capacity,
+    check_chain,
     check_dim,
     check_done,
     check_format_version,
@@ -60,6 +61,11 @@ class ReservoirReplay:
         if i < self.capacity:
             self.rows.put(i, s, a, s2, r, d, len(self))
         self.seen = t + 1
+
+    def end_chain(self, chain: int = 0) -> None:
+        """An episode ended (the loop says so to every memory): rows keep no chain, so nothing
+        changes; ``chain`` is checked as the map checks it."""
+        check_chain(chain)
 
     def sample(self, batch_size: int) -> Batch:
         """``batch_size`` rows drawn uniformly with replacement."""
