@@ -4,6 +4,7 @@ paper's figures and tables from run folders (:mod:`mapreplay.plots`), imported o
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -46,6 +47,17 @@ class Sweep:
     """Less of Ray Tune's progress output."""
 
     def run(self, given: Mapping[str, str], rest: Sequence[str]) -> int:
+        rc = self._sweep()
+        if self.address and not self.dry_run:
+            # A driver connected to a cluster can crash in Ray's teardown as the interpreter exits
+            # (SIGSEGV in its core worker's destructors, seen here once after a node was lost),
+            # after the sweep has written and printed everything: end now, with its own status.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(rc)
+        return rc
+
+    def _sweep(self) -> int:
         from mapreplay import sweep as sw
 
         if self.address and self.num_cpus:

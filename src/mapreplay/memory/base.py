@@ -11,6 +11,7 @@ import struct
 import tempfile
 import zipfile
 import zlib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, runtime_checkable
 
@@ -341,7 +342,7 @@ class MemoryFile:
         return arr.reshape(decl.shape)
 
     def require(
-        self, shapes: dict[str, tuple[int | None, ...]], dtypes: dict[str, Any] | None = None
+        self, shapes: Mapping[str, tuple[int | None, ...]], dtypes: dict[str, Any] | None = None
     ) -> None:
         """Every named member present with the given shape (``None``: any length) and dtype
         (exactly), as declared; nothing is read."""
@@ -349,7 +350,7 @@ class MemoryFile:
         require_dtypes(self.path, self.declared, dtypes or {})
 
     def read(
-        self, shapes: dict[str, tuple[int | None, ...]], dtypes: dict[str, Any]
+        self, shapes: Mapping[str, tuple[int | None, ...]], dtypes: dict[str, Any]
     ) -> dict[str, np.ndarray]:
         """The named members (read-only arrays), once :meth:`require` accepts them."""
         self.require(shapes, dtypes)
@@ -368,7 +369,7 @@ def load_npz_header(path: str | os.PathLike[str]) -> dict[str, Any]:
         return f.meta
 
 
-def require_arrays(path: Any, arrays: dict[str, Any], shapes: dict[str, tuple[int | None, ...]]) -> None:
+def require_arrays(path: Any, arrays: dict[str, Any], shapes: Mapping[str, tuple[int | None, ...]]) -> None:
     """Every named array present with the given shape (``None`` = any length)."""
     for name, shape in shapes.items():
         if name not in arrays:

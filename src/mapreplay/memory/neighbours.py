@@ -23,7 +23,7 @@ _USED, _FREE, _N_FREE, _COUNT = 0, 1, 2, 3  # meta's entries
 
 
 @numba.njit(cache=True)
-def _find(head, ends, nxt, i, j):  # type: ignore[no-untyped-def]
+def _find(head, ends, nxt, i, j):
     """The record of the edge ``i - j``, or -1."""
     e = head[i]
     while e >= 0:
@@ -35,7 +35,7 @@ def _find(head, ends, nxt, i, j):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True)
-def _unlink(head, ends, nxt, meta, e):  # type: ignore[no-untyped-def]
+def _unlink(head, ends, nxt, meta, e):
     for k in range(2):  # take e out of both endpoints' lists
         node = ends[e, k]
         prev, cur = -1, head[node]
@@ -54,7 +54,7 @@ def _unlink(head, ends, nxt, meta, e):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True)
-def _connect(head, ends, nxt, age, meta, i, j):  # type: ignore[no-untyped-def]
+def _connect(head, ends, nxt, age, meta, i, j):
     """Create ``i - j`` at age 0 or reset its age; the caller made room for one record."""
     e = _find(head, ends, nxt, i, j)
     if e >= 0:
@@ -76,7 +76,7 @@ def _connect(head, ends, nxt, age, meta, i, j):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True)
-def _age_and_prune(head, ends, nxt, age, meta, i, max_age, out):  # type: ignore[no-untyped-def]
+def _age_and_prune(head, ends, nxt, age, meta, i, max_age, out):
     """Age ``i``'s edges by one, unlink those older than ``max_age`` (in list order); their other
     endpoints go to ``out`` (as long as ``i``'s degree); returns how many."""
     m = 0
@@ -94,7 +94,7 @@ def _age_and_prune(head, ends, nxt, age, meta, i, max_age, out):  # type: ignore
 
 
 @numba.njit(cache=True)
-def _neighbours(head, ends, nxt, i, out):  # type: ignore[no-untyped-def]
+def _neighbours(head, ends, nxt, i, out):
     m = 0
     e = head[i]
     while e >= 0:

@@ -329,18 +329,14 @@ class CellIndex:
         self._alloc_cells(cell_capacity)
 
     def _alloc_cells(self, cap: int) -> None:
-        old = getattr(self, "centres", None)
-        fields = {
-            "centres": np.zeros((cap, self.blocks, self.dim), np.float64),
-            "radii": np.zeros((cap, self.blocks), np.float64),
-            "head": np.full(cap, -1, np.int32),
-            "count": np.zeros(cap, np.int32),
-            "moves": np.zeros(cap, np.int32),
-        }
-        for name, arr in fields.items():
-            if old is not None:
-                arr[: self.n_cells] = getattr(self, name)[: self.n_cells]
-            setattr(self, name, arr)
+        k, grow = self.n_cells, hasattr(self, "centres")
+        new: list[np.ndarray] = [np.zeros((cap, self.blocks, self.dim), np.float64),
+                                 np.zeros((cap, self.blocks), np.float64), np.full(cap, -1, np.int32),
+                                 np.zeros(cap, np.int32), np.zeros(cap, np.int32)]  # fmt: skip
+        if grow:
+            for arr, name in zip(new, ("centres", "radii", "head", "count", "moves")):
+                arr[:k] = getattr(self, name)[:k]
+        self.centres, self.radii, self.head, self.count, self.moves = new
 
     @property
     def nbytes(self) -> int:
