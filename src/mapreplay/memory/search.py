@@ -123,7 +123,7 @@ def _cell_bound(T, centres, radii, alpha, c, first_block):
     for k in range(first_block, K1 if first_block else 1):
         s = 0.0
         for i in range(d):
-            diff = T[k, i] - centres[c, k, i]
+            diff = T[k, i] - centres[k, c, i]
             s += diff * diff
         e = math.sqrt(s)
         if e > radii[c, k]:
@@ -148,7 +148,7 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_c
     for c in range(n_cells):
         s = 0.0
         for i in range(d):
-            diff = T[0, i] - centres[c, 0, i]
+            diff = T[0, i] - centres[0, c, i]
             s += diff * diff
         e = math.sqrt(s)
         if e < nearest_e:  # the cell whose position centre is nearest: where a new node goes
@@ -185,11 +185,11 @@ def cover(js, w, ctx32, ctx16, half, centres, radii, cell_of):
 @numba.njit(cache=True, inline="always")
 def _cover_one(j, c, w, ctx32, ctx16, half, centres, radii):
     """Raise cell c's radius of each block to node j's distance to its centre (widened)."""
-    K1, d = centres.shape[1], centres.shape[2]
+    K1, d = centres.shape[0], centres.shape[2]
     for k in range(K1):
         s = 0.0
         for i in range(d):
-            diff = _block(w, ctx32, ctx16, half, j, k, i) - centres[c, k, i]
+            diff = _block(w, ctx32, ctx16, half, j, k, i) - centres[k, c, i]
             s += diff * diff
         e = math.sqrt(s) * (1.0 + _WIDEN) + 1e-300
         if e > radii[c, k]:
@@ -199,17 +199,17 @@ def _cover_one(j, c, w, ctx32, ctx16, half, centres, radii):
 @numba.njit(cache=True)
 def remeasure(c, w, ctx32, ctx16, half, centres, radii, head, nxt, count):
     """Centres of cell c = its members' means, radii exact (then widened)."""
-    K1, d = centres.shape[1], centres.shape[2]
+    K1, d = centres.shape[0], centres.shape[2]
     if count[c] == 0:
         return
-    centres[c] = 0.0
+    centres[:, c] = 0.0
     j = head[c]
     while j >= 0:
         for k in range(K1):
             for i in range(d):
-                centres[c, k, i] += _block(w, ctx32, ctx16, half, j, k, i)
+                centres[k, c, i] += _block(w, ctx32, ctx16, half, j, k, i)
         j = nxt[j]
-    centres[c] /= count[c]
+    centres[:, c] /= count[c]
     radii[c] = 0.0
     j = head[c]
     while j >= 0:
@@ -233,11 +233,11 @@ def moved(js, w, ctx32, ctx16, half, centres, radii, head, nxt, count, moves, ce
 @numba.njit(cache=True)
 def link(j, c, w, ctx32, ctx16, half, centres, radii, head, nxt, count, cell_of):
     """Node j joins cell c (an empty cell is centred on it) and the radii cover it."""
-    K1, d = centres.shape[1], centres.shape[2]
+    K1, d = centres.shape[0], centres.shape[2]
     if count[c] == 0:
         for k in range(K1):
             for i in range(d):
-                centres[c, k, i] = _block(w, ctx32, ctx16, half, j, k, i)
+                centres[k, c, i] = _block(w, ctx32, ctx16, half, j, k, i)
         radii[c] = 0.0
     nxt[j] = head[c]
     head[c] = j
@@ -282,7 +282,7 @@ def split(c, new, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, count
         members[m] = j
         m += 1
         j = nxt[j]
-    K1, d = centres.shape[1], centres.shape[2]
+    K1, d = centres.shape[0], centres.shape[2]
     # seed a: the member farthest from the centre; seed b: the member farthest from a
     a, far = members[0], -1.0
     for j in members:
@@ -290,7 +290,7 @@ def split(c, new, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, count
         for k in range(K1):
             e = 0.0
             for i in range(d):
-                diff = _block(w, ctx32, ctx16, half, j, k, i) - centres[c, k, i]
+                diff = _block(w, ctx32, ctx16, half, j, k, i) - centres[k, c, i]
                 e += diff * diff
             s += alpha[k] * math.sqrt(e)
         if s > far:
@@ -317,8 +317,9 @@ class CellIndex:
     """The cells of one map, and the per-node links that list each cell's members.
 
     Per node: ``cell_of`` and ``nxt`` (the next member of its cell, -1 at the end), int32.
-    Per cell: centres and radii of the K+1 blocks (float64), the first member, the member count
-    and the moves since it was last measured.
+    Per cell: centres and radii of the K+1 blocks (float64; centres block-major, ``(K+1, cells,
+    d)``, so the search's pass over every position centre reads one contiguous array), the
+    first member, the member count and the moves since it was last measured.
     """
 
     def __init__(self, blocks: int, dim: int, node_capacity: int, cell_capacity: int = 4):
@@ -330,11 +331,12 @@ class CellIndex:
 
     def _alloc_cells(self, cap: int) -> None:
         k, grow = self.n_cells, hasattr(self, "centres")
-        new: list[np.ndarray] = [np.zeros((cap, self.blocks, self.dim), np.float64),
+        new: list[np.ndarray] = [np.zeros((self.blocks, cap, self.dim), np.float64),
                                  np.zeros((cap, self.blocks), np.float64), np.full(cap, -1, np.int32),
                                  np.zeros(cap, np.int32), np.zeros(cap, np.int32)]  # fmt: skip
         if grow:
-            for arr, name in zip(new, ("centres", "radii", "head", "count", "moves")):
+            new[0][:, :k] = getattr(self, "centres")[:, :k]
+            for arr, name in zip(new[1:], ("radii", "head", "count", "moves")):
                 arr[:k] = getattr(self, name)[:k]
         self.centres, self.radii, self.head, self.count, self.moves = new
 
@@ -344,7 +346,7 @@ class CellIndex:
         return sum(a.nbytes for a in arrays)
 
     def used_nbytes(self, n: int) -> int:
-        per_cell = self.centres[0].nbytes + self.radii[0].nbytes + 12
+        per_cell = self.centres[:, 0].nbytes + self.radii[0].nbytes + 12
         return n * 8 + self.n_cells * per_cell
 
     def grow_nodes(self, capacity: int) -> None:
@@ -421,7 +423,7 @@ class CellIndex:
         return {
             "cell_of": self.cell_of[:n].copy(),
             "cell_next": self.nxt[:n].copy(),
-            "cell_centres": self.centres[:k].copy(),
+            "cell_centres": self.centres[:, :k].transpose(1, 0, 2).copy(),  # (cell, block, dim) in files
             "cell_radii": self.radii[:k].copy(),
             "cell_head": self.head[:k].copy(),
             "cell_count": self.count[:k].copy(),
@@ -451,8 +453,9 @@ class CellIndex:
         self.n_cells = 0
         self._alloc_cells(cap)
         self.n_cells = k
-        for name, key in (("centres", "cell_centres"), ("radii", "cell_radii"), ("head", "cell_head"),
-                          ("count", "cell_count"), ("moves", "cell_moves")):  # fmt: skip
+        self.centres[:, :k] = arrays["cell_centres"].transpose(1, 0, 2)
+        for name, key in (("radii", "cell_radii"), ("head", "cell_head"), ("count", "cell_count"),
+                          ("moves", "cell_moves")):  # fmt: skip
             getattr(self, name)[:k] = arrays[key]
         self.check(n)
 
@@ -471,7 +474,7 @@ class CellIndex:
         if not seen.all():
             raise ValueError("some nodes are in no search cell")
         radii = self.radii[: self.n_cells]
-        finite = np.isfinite(self.centres[: self.n_cells]).all() and np.isfinite(radii).all()
+        finite = np.isfinite(self.centres[:, : self.n_cells]).all() and np.isfinite(radii).all()
         if not (finite and (radii >= 0).all()):
             raise ValueError("search cells with non-finite centres or radii, or negative radii")
 
