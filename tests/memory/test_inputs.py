@@ -316,6 +316,7 @@ _EDGE_VALUES = [0.0, -0.0, 1.5, -2.0, 1e38, -1.01e38, 3.4e38, 3.5e38, 1e300, np.
     st.sampled_from([None, 1e38, 65000.0]),
 )
 @settings(max_examples=300, deadline=None)
+@pytest.mark.filterwarnings("error")  # and warns of nothing (a float64 past float32 is refused quietly)
 def test_check_vector_fast_path_agrees_with_the_full_checks(values, dtype, limit):
     from mapreplay.memory.checks import check_vector
 

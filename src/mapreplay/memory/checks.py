@@ -21,9 +21,12 @@ _FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))  # what an environme
 
 
 @numba.njit(cache=True)
-def _within(out: np.ndarray, bound: float) -> bool:
-    """Every component within +-bound (NaN fails; so does inf, as bound is finite)."""
-    for v in out:
+def _to_float32_within(value: np.ndarray, bound: float, out: np.ndarray) -> bool:
+    """``out = float32(value)``; whether every component is within +-bound (NaN fails, and so
+    does inf, as bound is finite). The cast rounds as numpy's does, without its overflow warning."""
+    for i in range(len(value)):
+        v = np.float32(value[i])
+        out[i] = v
         if not abs(v) <= bound:
             return False
     return True
@@ -47,8 +50,8 @@ def check_vector(name: str, value: Any, dim: int, limit: float | None = None, wh
         # is finite exactly when it is within +-FLOAT32_MAX, and a float64 beyond float32's range
         # becomes inf here, so this passes exactly the inputs the checks below pass; any other
         # input goes through them and gets their message
-        out = value.astype(np.float32)
-        if _within(out, FLOAT32_MAX if limit is None else min(limit, FLOAT32_MAX)):
+        out = np.empty(dim, np.float32)
+        if _to_float32_within(value, FLOAT32_MAX if limit is None else min(limit, FLOAT32_MAX), out):
             return out
     try:
         arr = np.asarray(value)

@@ -335,7 +335,7 @@ class CellIndex:
                                  np.zeros((cap, self.blocks), np.float64), np.full(cap, -1, np.int32),
                                  np.zeros(cap, np.int32), np.zeros(cap, np.int32)]  # fmt: skip
         if grow:
-            new[0][:, :k] = getattr(self, "centres")[:, :k]
+            new[0][:, :k] = getattr(self, "centres")[:, :k]  # noqa: B009  (typed below)
             for arr, name in zip(new[1:], ("radii", "head", "count", "moves")):
                 arr[:k] = getattr(self, name)[:k]
         self.centres, self.radii, self.head, self.count, self.moves = new
