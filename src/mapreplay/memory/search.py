@@ -24,7 +24,8 @@ exact), so bounds stay tight at O(1) amortised cost per move; a cell that outgro
 ``sqrt(N) / 2`` members (at least 32) is split in two around its two farthest members.
 
 Cost: one pass over the cells' centres (a few sqrt(N) of them, the position block of each) and the
-members of the few cells the bound cannot rule out, instead of a pass over all N positions.
+members of the few cells the bound cannot rule out, instead of a pass over all N positions (where
+more than half the cells stay open, :mod:`~mapreplay.memory.projection`'s node bound instead).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ import numba
 import numpy as np
 
 from mapreplay.memory.base import grown
+from mapreplay.memory.projection import MIN_CELLS, Projection, candidates
 
 _WIDEN = 1e-9  # relative widening of radii and narrowing of bounds (float64 error is ~1e-16)
 MIN_SPLIT = 32  # small cells: a visit reads its members' rows scattered over the tables, a miss each
@@ -132,16 +134,12 @@ def _cell_bound(T, centres, radii, alpha, c, first_block):
 
 
 @numba.njit(cache=True)
-def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_cells):
-    """See the module docstring. Returns (b, s, dist_b, the cell whose position centre is
-    nearest the input: a node inserted for it joins that cell, so cells gather nearby nodes
-    rather than stretches of one trajectory).
-
-    Every cell's bound from its position block alone (d operations a cell); the cell of the
-    lowest bound is measured; then the cells whose bound does not exceed the second best found
-    so far, in order of that bound, until one exceeds the second best (which only falls, so
-    every later cell is ruled out too). Each of those gets its context blocks' bound added, and
-    is measured only if the whole bound does not exceed the second best either."""
+def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_cells, P, proj, n):
+    """See the module docstring. Returns (b, s, dist_b, the cell whose position centre is nearest
+    the input: a new node for it joins that cell, whether more than half the cells stayed open).
+    Every cell's position bound (d operations a cell); the lowest's cell is measured; then the
+    cells whose bound does not exceed the second best, in order of bound, until one exceeds it
+    (it only falls), each measured unless its context blocks' bound added exceeds it too."""
     K1, d = T.shape
     lb0 = np.empty(n_cells)
     nearest, nearest_e = 0, math.inf
@@ -164,6 +162,12 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_c
         if c != first and lb0[c] <= best[3]:
             todo[m] = c
             m += 1
+    if m > n_cells // 2 and P.shape[0]:  # the cells prune little: bound node by node instead
+        idx, lb = candidates(T[0], P, proj, n, alpha[0], best[3])
+        for t in range(len(idx)):  # ascending index; the second best only falls
+            if lb[t] <= best[3]:
+                _consider(idx[t], T, w, ctx32, ctx16, half, alpha, best)
+        return int(best[0]), int(best[1]), best[2], nearest, True
     for c in todo[:m][np.argsort(lb0[todo[:m]])]:
         if lb0[c] > best[3]:
             break  # the second best only falls: every later cell's bound is at least as large
@@ -172,7 +176,7 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_c
             if lb > best[3]:
                 continue
         _visit(c, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
-    return int(best[0]), int(best[1]), best[2], nearest
+    return int(best[0]), int(best[1]), best[2], nearest, m > n_cells // 2
 
 
 @numba.njit(cache=True)
@@ -319,14 +323,15 @@ class CellIndex:
     Per node: ``cell_of`` and ``nxt`` (the next member of its cell, -1 at the end), int32.
     Per cell: centres and radii of the K+1 blocks (float64; centres block-major, ``(K+1, cells,
     d)``, so the search's pass over every position centre reads one contiguous array), the
-    first member, the member count and the moves since it was last measured.
-    """
+    first member, the member count and the moves since it was last measured; ``proj``, the
+    fallback's projected positions (:mod:`~mapreplay.memory.projection`)."""
 
     def __init__(self, blocks: int, dim: int, node_capacity: int, cell_capacity: int = 4):
         self.blocks, self.dim = blocks, dim
         self.cell_of = np.zeros(node_capacity, np.int32)
         self.nxt = np.full(node_capacity, -1, np.int32)
-        self.n_cells = 1
+        self.n_cells, self.n, self.fallbacks = 1, 0, 0
+        self.proj = Projection(dim, node_capacity)
         self._alloc_cells(cell_capacity)
 
     def _alloc_cells(self, cap: int) -> None:
@@ -343,11 +348,11 @@ class CellIndex:
     @property
     def nbytes(self) -> int:
         arrays = (self.cell_of, self.nxt, self.centres, self.radii, self.head, self.count, self.moves)
-        return sum(a.nbytes for a in arrays)
+        return sum(a.nbytes for a in arrays) + self.proj.nbytes
 
     def used_nbytes(self, n: int) -> int:
         per_cell = self.centres[:, 0].nbytes + self.radii[0].nbytes + 12
-        return n * 8 + self.n_cells * per_cell
+        return n * 8 + self.n_cells * per_cell + self.proj.used_nbytes(n)
 
     def grow_nodes(self, capacity: int) -> None:
         for name, fill in (("cell_of", 0), ("nxt", -1)):
@@ -355,6 +360,7 @@ class CellIndex:
             new = np.full(capacity, fill, np.int32)
             new[: len(old)] = old
             setattr(self, name, new)
+        self.proj.grow_nodes(capacity)
 
     def _reserve_cell(self) -> int:
         if self.n_cells == len(self.head):
@@ -370,66 +376,60 @@ class CellIndex:
 
     def insert(self, j: int, c: int, nodes: tuple, alpha: np.ndarray, n: int) -> None:
         """Node j (already stored) joins cell c; a cell grown past its limit is split."""
-        w, ctx32, ctx16, half = nodes
-        link(j, c, w, ctx32, ctx16, half, self.centres, self.radii, self.head, self.nxt, self.count,
-             self.cell_of)  # fmt: skip
+        self.n = n
+        self.proj.inserted(j, nodes[0])
+        link(j, c, *nodes, self.centres, self.radii, self.head, self.nxt, self.count, self.cell_of)  # type: ignore[call-arg]
         if self.count[c] > max(MIN_SPLIT, math.isqrt(n) // 2):
             new = self._reserve_cell()
-            split(c, new, w, ctx32, ctx16, half, alpha, self.centres, self.radii, self.head, self.nxt,
-                  self.count, self.cell_of)  # fmt: skip
+            split(c, new, *nodes, alpha, self.centres, self.radii, self.head, self.nxt, self.count,  # type: ignore[call-arg]
+                  self.cell_of)  # fmt: skip
             self.moves[c] = self.moves[new] = 0
 
     def moved(self, js: np.ndarray, nodes: tuple) -> None:
         """Nodes ``js`` moved: their cells' radii cover them again; a cell whose members have
         moved as often as it has members is re-measured."""
-        w, ctx32, ctx16, half = nodes
-        moved(js, w, ctx32, ctx16, half, self.centres, self.radii, self.head, self.nxt, self.count,
-              self.moves, self.cell_of)  # fmt: skip
+        self.proj.moved(js, nodes[0])
+        moved(js, *nodes, self.centres, self.radii, self.head, self.nxt, self.count, self.moves,  # type: ignore[call-arg]
+              self.cell_of)  # fmt: skip
 
-    def _unlink(self, j: int) -> None:
+    def _relink(self, j: int, to: int) -> int:
+        """What pointed at j (its cell's head, or the member before it) points at ``to``."""
         c = int(self.cell_of[j])
         prev, cur = -1, int(self.head[c])
         while cur != j:
             prev, cur = cur, int(self.nxt[cur])
         if prev < 0:
-            self.head[c] = self.nxt[j]
+            self.head[c] = to
         else:
-            self.nxt[prev] = self.nxt[j]
-        self.count[c] -= 1
+            self.nxt[prev] = to
+        return c
 
     def remove(self, r: int, last: int) -> None:
         """Node r leaves its cell; the last node ``last`` then takes index r (swap-remove)."""
-        self._unlink(r)
-        if r == last:
-            return
-        c = int(self.cell_of[last])
-        prev, cur = -1, int(self.head[c])
-        while cur != last:
-            prev, cur = cur, int(self.nxt[cur])
-        if prev < 0:
-            self.head[c] = r
-        else:
-            self.nxt[prev] = r
-        self.nxt[r], self.cell_of[r] = self.nxt[last], c
+        self.count[self._relink(r, int(self.nxt[r]))] -= 1
+        self.n = last
+        self.proj.renamed(last, r)
+        if r != last:
+            self.nxt[r], self.cell_of[r] = self.nxt[last], self._relink(last, r)
 
     def search(self, T: np.ndarray, nodes: tuple, alpha: np.ndarray) -> tuple[int, int, float, int]:
-        w, ctx32, ctx16, half = nodes
-        return search_cells(T, w, ctx32, ctx16, half, alpha, self.centres, self.radii, self.head, self.nxt,
-                            self.n_cells)  # fmt: skip
+        P = self.proj
+        b, s, dist, c, wanted = search_cells(T, *nodes, alpha, self.centres, self.radii, self.head,  # type: ignore[call-arg]
+                                             self.nxt, self.n_cells, P.P, P.proj, self.n)  # fmt: skip
+        if wanted and self.n_cells >= MIN_CELLS:  # (any orthonormal P is exact: when changes nothing)
+            self.fallbacks += P.active
+            P.refresh(nodes[0], self.n)  # P for the next search, if none yet or the map has doubled
+        return b, s, dist, c
 
     # -- persistence -------------------------------------------------------------------------
     def state(self, n: int) -> dict[str, np.ndarray]:
         k = self.n_cells
-        return {
-            "cell_of": self.cell_of[:n].copy(),
-            "cell_next": self.nxt[:n].copy(),
-            "cell_centres": self.centres[:, :k].transpose(1, 0, 2).copy(),  # (cell, block, dim) in files
-            "cell_radii": self.radii[:k].copy(),
-            "cell_head": self.head[:k].copy(),
-            "cell_count": self.count[:k].copy(),
-            "cell_moves": self.moves[:k].copy(),
-            "cell_capacity": np.array(len(self.head), np.int64),
-        }
+        arrays = {"cell_of": self.cell_of[:n], "cell_next": self.nxt[:n],
+                  "cell_centres": self.centres[:, :k].transpose(1, 0, 2),  # (cell, block, dim) in files
+                  "cell_radii": self.radii[:k], "cell_head": self.head[:k], "cell_count": self.count[:k],
+                  "cell_moves": self.moves[:k],
+                  "cell_capacity": np.array(len(self.head), np.int64)}  # fmt: skip
+        return {key: a.copy() for key, a in arrays.items()}
 
     def restore(self, arrays: dict[str, np.ndarray], n: int, node_capacity: int) -> None:
         """Inverse of :meth:`state`; ``ValueError`` unless the cells hold every node exactly once
@@ -450,6 +450,7 @@ class CellIndex:
         self.cell_of = np.zeros(node_capacity, np.int32)
         self.nxt = np.full(node_capacity, -1, np.int32)
         self.cell_of[:n], self.nxt[:n] = arrays["cell_of"], arrays["cell_next"]
+        self.n, self.proj = n, Projection(self.dim, node_capacity)  # derived: computed when needed
         self.n_cells = 0
         self._alloc_cells(cap)
         self.n_cells = k
