@@ -101,3 +101,19 @@ def test_temporal_edges_of_a_real_map_sum_to_its_transitions(files):
     src, dst, reward, count = temporal_edges(mem)
     assert len(src) == mem.num_edges and int(count.sum()) == mem.num_transitions
     assert reward.min() >= 0 and reward.max() <= 2  # averages of the rewards 0, 1, 2 it was given
+
+
+def test_an_axis_spanning_only_rounding_noise_is_drawn_as_constant():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mapreplay.show import widen_flat_axes
+
+    fig, ax = plt.subplots()
+    ax.scatter([0.0, 1.0, 3.0], [0.0, 2e-31, 0.0])
+    widen_flat_axes(ax)
+    assert ax.get_ylim() == pytest.approx((-0.05, 0.05))
+    assert ax.get_xlim()[0] < 0.0 and ax.get_xlim()[1] > 3.0  # a real span is left alone
+    plt.close(fig)

@@ -111,12 +111,24 @@ def draw(
         what = _draw_map(fig, ax, mem, pair, max_edges) if isinstance(mem, GWRReplay) else _draw_rows(
             fig, ax, mem, pair)  # fmt: skip
         ax.grid(alpha=0.2)
+        widen_flat_axes(ax)
         ax.set_title(f"{file.parent.name}/{file.name}\n{what}", fontsize=9, loc="left")
         out.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out, dpi=DPI)  # no tight bounding box: the size stays width x height
     finally:
         plt.close(fig)
     return out
+
+
+def widen_flat_axes(ax: Any) -> None:
+    """Give an axis whose data span is only rounding noise (a task flag of 0 in every state but
+    one node's 2e-31) the fixed span matplotlib gives constant data, not a zoom into the noise."""
+    box = ax.dataLim
+    for (lo, hi), set_lim in (((box.x0, box.x1), ax.set_xlim), ((box.y0, box.y1), ax.set_ylim)):
+        scale = max(1.0, abs(lo), abs(hi))
+        if hi - lo <= 1e-9 * scale:
+            mid = (lo + hi) / 2
+            set_lim(mid - 0.05 * scale, mid + 0.05 * scale)
 
 
 def _draw_map(fig: Any, ax: Any, mem: GWRReplay, pair: tuple[int, int] | None, max_edges: int) -> str:
