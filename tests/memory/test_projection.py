@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from mapreplay import GWRReplay
-from mapreplay.memory.projection import COMPONENTS, MIN_CELLS, components, project
-from mapreplay.memory.search import CellIndex, brute_force
+from mapreplay.memory.distance import brute_force
+from mapreplay.memory.projection import COMPONENTS, MIN_CELLS, components, limit, project, squared
+from mapreplay.memory.search import CellIndex
 
 F32 = np.float32
 D = 20
@@ -87,18 +88,19 @@ def test_ties_go_to_the_lower_index_in_the_fallback():
 def test_projections_equal_P_w_after_a_stream(case):
     mem = GWRReplay(D, 1, seed=0, activation_threshold=0.5, **CASES[case])
     _feed([mem], _stream(4))
-    P, proj, n = mem.cells.proj.P, mem.cells.proj.proj, len(mem)
-    assert P.shape == (min(COMPONENTS, D), D)
+    pr, n = mem.cells.proj, len(mem)
+    P, cols = pr.P, pr.cols
+    assert P.shape == (min(COMPONENTS, D), D) and cols.dtype == np.float32 and cols.shape[0] == len(P)
     np.testing.assert_allclose(P @ P.T, np.eye(len(P)), atol=1e-13)  # orthonormal rows
-    assert mem.cells.proj.check(mem.positions, n)  # exactly what project() gives for every node
+    assert pr.check(mem.positions, n)  # exactly what project() gives for every node
     w = mem.positions[:n].astype(np.float64)
-    np.testing.assert_allclose(proj[:n, :-1], w @ P.T, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(proj[:n, -1], np.linalg.norm(w, axis=1), rtol=1e-14)
+    np.testing.assert_allclose(cols[:, :n], (w @ P.T).T, rtol=2**-24, atol=1e-12)  # P w_j in float32
+    assert np.linalg.norm(w, axis=1).max() <= pr.maxnorm[0] * (1 + 1e-15)  # covers every node's norm
     # the bytes are counted: nbytes and the memory report include them
-    assert mem.cells.nbytes >= proj.nbytes + P.nbytes
+    assert mem.cells.nbytes >= cols.nbytes + pr.acc.nbytes + P.nbytes
     report = mem.memory_report()
     assert sum(report.values()) == mem.nbytes
-    assert report["search and sampling indexes"] >= n * proj.shape[1] * 8
+    assert report["search and sampling indexes"] >= n * (len(P) + 1) * 4
 
 
 def test_recomputed_when_the_map_doubles_and_after_load(tmp_path):
@@ -127,6 +129,33 @@ def test_components_are_orthonormal_even_from_few_or_equal_positions():
     w = np.ones((3, D), F32)
     P = components(w, 3, 8)
     np.testing.assert_allclose(P @ P.T, np.eye(8), atol=1e-13)
-    proj = np.zeros((3, 9))
-    project(np.arange(3), w, P, proj)
-    assert np.allclose(proj[:, -1], np.sqrt(D))
+    cols, norm = np.zeros((8, 3), np.float32), np.zeros(1)
+    project(np.arange(3), w, P, cols, norm)
+    assert norm[0] == pytest.approx(np.sqrt(D), rel=1e-15)
+
+
+def test_squared_and_limit_by_hand():
+    """acc = ||fl32(P x) - cols||^2 in float32; the bar is (bound / alpha_0 + 1e-5 (||x|| +
+    maxnorm)) / (1 - 1e-5) + 1e-30, squared."""
+    P = np.eye(2, 3)
+    cols = np.array([[1.0, 0.0, 3.0], [1.0, 0.0, -4.0]], np.float32)  # three nodes, k = 2
+    acc = np.full(3, np.nan, np.float32)
+    xnorm = squared(np.array([0.0, 0.0, 2.0]), P, cols, 3, acc)
+    assert xnorm == 2.0
+    np.testing.assert_array_equal(acc, np.array([2.0, 0.0, 25.0], np.float32))
+    L = (1.0 / 0.5 + 1e-5 * (2.0 + 5.0)) / (1 - 1e-5) + 1e-30
+    assert limit(1.0, 0.5, 2.0, 5.0) == pytest.approx(L * L, rel=1e-11)
+    assert limit(np.inf, 0.5, 2.0, 5.0) == np.inf
+
+
+def test_fallback_is_exact_where_float32_projections_overflow():
+    """States near 1e20 (the map admits up to 1e38): projected squares overflow float32 to inf
+    or NaN; such nodes are measured, never skipped."""
+    big = _stream(7) * np.float32(1e20)
+    fast, slow = (GWRReplay(D, 1, seed=0, activation_threshold=0.5) for _ in range(2))
+    slow._brute_below = 10**9
+    _feed([fast, slow], big[:1500])
+    assert fast.cells.fallbacks > 100 and fast.cells.proj.active
+    assert not np.isfinite(fast.cells.proj.acc[: len(fast)]).all()  # the pass did overflow
+    assert len(fast) == len(slow) > 300
+    np.testing.assert_array_equal(fast.positions[: len(fast)], slow.positions[: len(slow)])

@@ -10,8 +10,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mapreplay import GWRReplay
+from mapreplay.memory.distance import brute_force
 from mapreplay.memory.gwr import _top2
-from mapreplay.memory.search import MIN_SPLIT, brute_force
+from mapreplay.memory.search import MIN_SPLIT
 
 F32 = np.float32
 

@@ -34,6 +34,7 @@ from mapreplay.memory.checks import (
     check_vector,
     same_vector,
 )
+from mapreplay.memory.distance import brute_force, distances, next_context
 from mapreplay.memory.edges import SlabGraph
 from mapreplay.memory.gwr_file import FLOAT16_MAX, FORMAT_VERSION, STORED_LIMIT  # noqa: F401  (re-exported)
 from mapreplay.memory.neighbours import NeighbourEdges
@@ -49,7 +50,7 @@ from mapreplay.memory.params import (  # noqa: F401  (re-exported: older imports
     check_params,
 )
 from mapreplay.memory.samplers import Sampler, make_sampler
-from mapreplay.memory.search import CellIndex, brute_force, distances, next_context
+from mapreplay.memory.search import CellIndex
 
 # float16 holds +-65504; a context is a convex combination of inputs (and of the first two
 # nodes, in [0, 1)), so inputs within this bound keep every context finite

@@ -25,7 +25,8 @@ exact), so bounds stay tight at O(1) amortised cost per move; a cell that outgro
 
 Cost: one pass over the cells' centres (a few sqrt(N) of them, the position block of each) and the
 members of the few cells the bound cannot rule out, instead of a pass over all N positions (where
-more than half the cells stay open, :mod:`~mapreplay.memory.projection`'s node bound instead).
+more than a sixteenth of the cells stay open, :mod:`~mapreplay.memory.projection`'s node bound
+instead).
 """
 
 from __future__ import annotations
@@ -36,85 +37,16 @@ import numba
 import numpy as np
 
 from mapreplay.memory.base import grown
-from mapreplay.memory.projection import MIN_CELLS, Projection, candidates
+from mapreplay.memory.distance import _block, _pair_dist, _visit
+from mapreplay.memory.projection import MIN_CELLS, Projection, scan
 
 _WIDEN = 1e-9  # relative widening of radii and narrowing of bounds (float64 error is ~1e-16)
+# the projection pass instead of the cells once more than 1/16 of the cells stay open: on
+# HalfCheetah's 62k-node map (a_T .55) the pass is cheaper whenever the cells open more than a few
+# percent (1/2: 570 us a search, 1/4: 430, 1/16: 350, always: 330); on maps the cells prune well
+# few cells open and the pass is never taken
+OPEN_SHARE = 16
 MIN_SPLIT = 32  # small cells: a visit reads its members' rows scattered over the tables, a miss each
-
-
-@numba.njit(cache=True, inline="always")
-def _half(h: np.uint16) -> float:
-    """An IEEE float16, given by its bits, as a float64 (numba has no float16 arrays)."""
-    bits = np.int64(h)
-    sign = -1.0 if bits & 0x8000 else 1.0
-    e = (bits >> 10) & 0x1F
-    m = bits & 0x3FF
-    if e == 0:
-        return sign * m * 2.0**-24  # subnormal
-    if e == 31:
-        return sign * math.inf if m == 0 else math.nan
-    return sign * (1.0 + m / 1024.0) * 2.0 ** (e - 15)
-
-
-@numba.njit(cache=True, inline="always")
-def _block(w, ctx32, ctx16, half, j, k, i):
-    """Component i of block k of node j (k = 0: the position)."""
-    if k == 0:
-        return np.float64(w[j, i])
-    if half:
-        return _half(ctx16[j, k - 1, i])
-    return np.float64(ctx32[j, k - 1, i])
-
-
-@numba.njit(cache=True)
-def node_dist(T, w, ctx32, ctx16, half, alpha, j, limit):
-    """dist_j, or a partial sum above ``limit`` once it is certain to exceed it."""
-    K1, d = T.shape
-    total = 0.0
-    for k in range(K1):
-        s = 0.0
-        for i in range(d):
-            diff = T[k, i] - _block(w, ctx32, ctx16, half, j, k, i)
-            s += diff * diff
-        total += alpha[k] * math.sqrt(s)
-        if total > limit:
-            return total
-    return total
-
-
-@numba.njit(cache=True)
-def brute_force(T, w, ctx32, ctx16, half, alpha, n):
-    """The two best nodes of all ``n`` by (distance, index), and the best's distance."""
-    b1, b2, d1, d2 = -1, -1, math.inf, math.inf
-    for j in range(n):
-        dist = node_dist(T, w, ctx32, ctx16, half, alpha, j, math.inf)
-        if dist < d1:
-            b2, d2, b1, d1 = b1, d1, j, dist
-        elif dist < d2:
-            b2, d2 = j, dist
-    return b1, b2, d1
-
-
-@numba.njit(cache=True)
-def _visit(c, T, w, ctx32, ctx16, half, alpha, head, nxt, best):
-    """Measure the members of cell c against the running top two ``best`` = [b1, b2, d1, d2]."""
-    j = head[c]
-    while j >= 0:
-        _consider(j, T, w, ctx32, ctx16, half, alpha, best)
-        j = nxt[j]
-
-
-@numba.njit(cache=True)
-def _consider(j, T, w, ctx32, ctx16, half, alpha, best):
-    """Node j against the running top two ``best`` = [b1, b2, d1, d2] (each node at most once)."""
-    if j == best[0] or j == best[1]:
-        return
-    dist = node_dist(T, w, ctx32, ctx16, half, alpha, j, best[3])
-    b1, b2, d1, d2 = int(best[0]), int(best[1]), best[2], best[3]
-    if dist < d1 or (dist == d1 and j < b1):
-        best[0], best[1], best[2], best[3] = j, b1, dist, d1
-    elif dist < d2 or (dist == d2 and j < b2):
-        best[1], best[3] = j, dist
 
 
 @numba.njit(cache=True)
@@ -134,9 +66,11 @@ def _cell_bound(T, centres, radii, alpha, c, first_block):
 
 
 @numba.njit(cache=True)
-def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_cells, P, proj, n):
+def search_cells(
+    T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_cells, P, cols, acc, maxnorm, n
+):
     """See the module docstring. Returns (b, s, dist_b, the cell whose position centre is nearest
-    the input: a new node for it joins that cell, whether more than half the cells stayed open).
+    the input: a new node for it joins that cell, whether more than 1/OPEN_SHARE of the cells stayed open).
     Every cell's position bound (d operations a cell); the lowest's cell is measured; then the
     cells whose bound does not exceed the second best, in order of bound, until one exceeds it
     (it only falls), each measured unless its context blocks' bound added exceeds it too."""
@@ -162,11 +96,8 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_c
         if c != first and lb0[c] <= best[3]:
             todo[m] = c
             m += 1
-    if m > n_cells // 2 and P.shape[0]:  # the cells prune little: bound node by node instead
-        idx, lb = candidates(T[0], P, proj, n, alpha[0], best[3])
-        for t in range(len(idx)):  # ascending index; the second best only falls
-            if lb[t] <= best[3]:
-                _consider(idx[t], T, w, ctx32, ctx16, half, alpha, best)
+    if m > n_cells // OPEN_SHARE and P.shape[0]:  # the cells prune little: bound node by node instead
+        scan(T, w, ctx32, ctx16, half, alpha, P, cols, acc, maxnorm, n, best)
         return int(best[0]), int(best[1]), best[2], nearest, True
     for c in todo[:m][np.argsort(lb0[todo[:m]])]:
         if lb0[c] > best[3]:
@@ -176,7 +107,7 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_c
             if lb > best[3]:
                 continue
         _visit(c, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
-    return int(best[0]), int(best[1]), best[2], nearest, m > n_cells // 2
+    return int(best[0]), int(best[1]), best[2], nearest, m > n_cells // OPEN_SHARE
 
 
 @numba.njit(cache=True)
@@ -248,31 +179,6 @@ def link(j, c, w, ctx32, ctx16, half, centres, radii, head, nxt, count, cell_of)
     count[c] += 1
     cell_of[j] = c
     cover(np.array([j]), w, ctx32, ctx16, half, centres, radii, cell_of)
-
-
-@numba.njit(cache=True)
-def next_context(w, ctx32, ctx16, half, b, beta, out):
-    """Gamma-GWR's global context for the next input, in float32 as numpy would compute it:
-    ``C_1 = beta c_{b,1} + (1 - beta) w_b``, ``C_k = beta c_{b,k} + (1 - beta) c_{b,k-1}``."""
-    K, d = out.shape
-    one_minus = np.float32(1.0) - beta
-    for k in range(K):
-        for i in range(d):
-            prev = np.float32(_block(w, ctx32, ctx16, half, b, k, i))
-            out[k, i] = beta * np.float32(_block(w, ctx32, ctx16, half, b, k + 1, i)) + one_minus * prev
-
-
-@numba.njit(cache=True)
-def _pair_dist(w, ctx32, ctx16, half, alpha, a, b):
-    K1, d = alpha.shape[0], w.shape[1]
-    total = 0.0
-    for k in range(K1):
-        s = 0.0
-        for i in range(d):
-            diff = _block(w, ctx32, ctx16, half, a, k, i) - _block(w, ctx32, ctx16, half, b, k, i)
-            s += diff * diff
-        total += alpha[k] * math.sqrt(s)
-    return total
 
 
 @numba.njit(cache=True)
@@ -415,7 +321,8 @@ class CellIndex:
     def search(self, T: np.ndarray, nodes: tuple, alpha: np.ndarray) -> tuple[int, int, float, int]:
         P = self.proj
         b, s, dist, c, wanted = search_cells(T, *nodes, alpha, self.centres, self.radii, self.head,  # type: ignore[call-arg]
-                                             self.nxt, self.n_cells, P.P, P.proj, self.n)  # fmt: skip
+                                             self.nxt, self.n_cells, P.P, P.cols, P.acc, P.maxnorm[0],
+                                             self.n)  # fmt: skip
         if wanted and self.n_cells >= MIN_CELLS:  # (any orthonormal P is exact: when changes nothing)
             self.fallbacks += P.active
             P.refresh(nodes[0], self.n)  # P for the next search, if none yet or the map has doubled
@@ -491,10 +398,3 @@ _NO_F32 = np.zeros((1, 1, 1), np.float32)
 _NO_F16 = np.zeros((1, 1, 1), np.uint16)
 
 
-@numba.njit(cache=True)
-def distances(T, w, ctx32, ctx16, half, alpha, rows):
-    """dist_j for every j in ``rows`` (brute force, for tests and small maps)."""
-    out = np.empty(len(rows))
-    for m in range(len(rows)):
-        out[m] = node_dist(T, w, ctx32, ctx16, half, alpha, rows[m], math.inf)
-    return out
