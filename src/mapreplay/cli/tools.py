@@ -91,18 +91,20 @@ BENCHMARKS = {
     "memory": "bench_memory.py",
     "overhead": "bench_overhead.py",
     "context-dtype": "bench_context_dtype.py",
+    "stream": "bench_stream.py",
 }
 
 
 @dataclass
 class Bench:
     """Run a benchmark of benchmarks/ (from a source checkout): memory (the memories' speed and
-    size), overhead (a whole DDPG run with FIFO and with GWR-R) or context-dtype. Every argument
+    size), overhead (a whole DDPG run with FIFO and with GWR-R), context-dtype or stream (a
+    recorded stream of your states fed into GWR-R). Every argument
     after its name is the benchmark's own (mapreplay bench memory --help)."""
 
-    benchmark: Annotated[tyro.conf.Positional[Literal["memory", "overhead", "context-dtype"]],
+    benchmark: Annotated[tyro.conf.Positional[Literal["memory", "overhead", "context-dtype", "stream"]],
                          tyro.conf.arg(metavar="BENCHMARK")]
-    """Which benchmark: memory, overhead or context-dtype; its own flags follow."""
+    """Which benchmark: memory, overhead, context-dtype or stream; its own flags follow."""
 
     @staticmethod
     def prepare(args: Sequence[str]) -> tuple[list[str], list[str]]:

@@ -1,0 +1,50 @@
+"""`mapreplay bench stream`: a recorded stream fed into GWR-R, beside a FIFO."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mapreplay import FIFOReplay, GWRReplay
+from mapreplay.cli import main
+
+STATES = [np.array([10.0 * k, 0.0], np.float32) for k in range(7)]
+STEPS = ((0, 1), (1, 2), (5, 6))  # two episodes: 0 -> 1 -> 2, then 5 -> 6
+
+
+def _fifo_file(tmp_path):
+    fifo = FIFOReplay(2, 1, 10)
+    for a, b in STEPS:
+        fifo.add(STATES[a], [0.5], STATES[b], 1.0, False)
+    path = tmp_path / "memory.npz"
+    fifo.save(path)
+    return path
+
+
+def _node_counts():
+    """The same transitions into the same map by hand, the episode ended at the break."""
+    m, counts = GWRReplay(2, 1, seed=0, activation_threshold=0.55, habituation_threshold=1.0), []
+    for t, (a, b) in enumerate(STEPS):
+        if t == 2:
+            m.end_chain()
+        m.add(STATES[a], [0.5], STATES[b], 1.0, False)
+        counts.append(len(m))
+    return counts
+
+
+def test_stream_from_a_fifo_file(tmp_path, capsys):
+    assert main(["bench", "stream", str(_fifo_file(tmp_path)), "--activation-threshold", "0.55",
+                 "--every", "2"]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    assert lines[0].endswith("3 transitions, d=2, A=1, a_T=0.55, h_T=1.0")
+    rows = [line.split() for line in lines[2:4]]
+    counts = _node_counts()  # two starting nodes, state 0 won by one of them, then a node each
+    assert counts == [3, 4, 6]
+    assert [(r[0], r[1]) for r in rows] == [("2", "4"), ("3", "6")]
+    assert "final map 6 nodes" in lines[4] and "FIFO" in lines[4]
+
+
+def test_a_file_without_a_stream_is_refused(tmp_path, capsys):
+    np.savez(tmp_path / "x.npz", w=np.zeros(3))
+    assert main(["bench", "stream", str(tmp_path / "x.npz")]) == 2
+    assert "expected the arrays states, actions, next_states, rewards" in capsys.readouterr().err
