@@ -3,8 +3,8 @@
 The stream is a FIFO or reservoir memory file (``memory.npz`` of a ``--memory fifo`` run folder,
 which holds the run's transitions in order while the buffer has not wrapped) or the recorded
 stream of ``../shared/data`` (``states, actions, next_states, rewards, terminated``). Its
-transitions go into a GWR-R map in order (an episode ends where a state is not the previous
-``next_state``), and every ``--every`` inputs it prints the map's nodes and search cells, the
+transitions go into a GWR-R map in order (``add`` itself starts an episode where a state is not
+the previous ``next_state``), and every ``--every`` inputs it prints the map's nodes and search cells, the
 mean time of an ``add`` and of the BMU searches in it (an episode's first state is a search
 too), and the share of searches that took the projection bound (docs/algorithm.md), then the
 FIFO's ``add`` on the same transitions.
@@ -74,16 +74,12 @@ def main(argv: list[str] | None = None) -> int:
         return out
 
     m.cells.search = timed_search  # type: ignore[method-assign]
-    starts = np.ones(n, bool)  # an episode starts where a state is not the previous next_state
-    starts[1:] = ~(S[1:n] == S2[: n - 1]).all(axis=1)
     print(f"{args.path}: {n} transitions, d={S.shape[1]}, A={A.shape[1]}, "
           f"a_T={args.activation_threshold}, h_T={args.habituation_threshold}")  # fmt: skip
     print(f"{'inputs':>8} {'nodes':>8} {'cells':>6} {'add µs':>8} {'search µs':>10} {'projection':>10}")
     t0 = last = time.perf_counter()
     s0, f0, c0 = 0.0, 0, 0
     for i in range(n):
-        if starts[i] and i:
-            m.end_chain()
         m.add(S[i], A[i], S2[i], float(R[i]), float(D[i]))
         if (i + 1) % args.every == 0 or i + 1 == n:
             now, k = time.perf_counter(), (i % args.every) + 1
