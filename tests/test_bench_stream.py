@@ -33,7 +33,7 @@ def _node_counts():
 
 def test_stream_from_a_fifo_file(tmp_path, capsys):
     assert main(["bench", "stream", str(_fifo_file(tmp_path)), "--activation-threshold", "0.55",
-                 "--every", "2"]) == 0  # fmt: skip
+                 "--habituation-threshold", "1.0", "--every", "2"]) == 0  # fmt: skip
     out = capsys.readouterr().out
     lines = out.splitlines()
     assert lines[0].endswith("3 transitions, d=2, A=1, a_T=0.55, h_T=1.0")
@@ -42,6 +42,12 @@ def test_stream_from_a_fifo_file(tmp_path, capsys):
     assert counts == [3, 4, 6]
     assert [(r[0], r[1]) for r in rows] == [("2", "4"), ("3", "6")]
     assert "final map 6 nodes" in lines[4] and "FIFO" in lines[4]
+
+
+def test_habituation_threshold_defaults_to_the_maps(tmp_path, capsys):
+    """The default h_T is GWRReplay's (0.8), as in bench_overhead.py and `mapreplay train`."""
+    assert main(["bench", "stream", str(_fifo_file(tmp_path))]) == 0
+    assert capsys.readouterr().out.splitlines()[0].endswith("a_T=0.55, h_T=0.8")
 
 
 def test_a_file_without_a_stream_is_refused(tmp_path, capsys):

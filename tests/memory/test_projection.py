@@ -7,8 +7,17 @@ import numpy as np
 import pytest
 
 from mapreplay import GWRReplay
-from mapreplay.memory.distance import brute_force
-from mapreplay.memory.projection import COMPONENTS, MIN_CELLS, components, limit, project, squared
+from mapreplay.memory.distance import _consider, brute_force
+from mapreplay.memory.projection import (
+    BLOCK,
+    COMPONENTS,
+    MIN_CELLS,
+    components,
+    limit,
+    project,
+    scan,
+    squared,
+)
 from mapreplay.memory.search import CellIndex
 
 F32 = np.float32
@@ -146,6 +155,27 @@ def test_squared_and_limit_by_hand():
     L = (1.0 / 0.5 + 1e-5 * (2.0 + 5.0)) / (1 - 1e-5) + 1e-30
     assert limit(1.0, 0.5, 2.0, 5.0) == pytest.approx(L * L, rel=1e-11)
     assert limit(np.inf, 0.5, 2.0, 5.0) == np.inf
+
+
+def test_scan_skips_whole_blocks_and_reads_a_partial_last_one():
+    """Nodes on a line, x = (n - 2.2, 0): with the second best already 1.2 (nodes n-1 and n-2
+    measured first), the first two blocks of BLOCK nodes lie wholly beyond the bar and the
+    partial last block holds the answer: n-2 at 0.2, then n-3 at 0.8 (not n-1 at 1.2)."""
+    n = 2 * BLOCK + 7
+    w = np.zeros((n, 2), F32)
+    w[:, 0] = np.arange(n)
+    ctx32, ctx16, alpha = np.zeros((n, 0, 2), F32), np.zeros((1, 1, 1), np.uint16), np.ones(1)
+    P, cols, norm = np.eye(2), np.zeros((2, n), F32), np.zeros(1)
+    project(np.arange(n), w, P, cols, norm)
+    T = np.array([[n - 2.2, 0.0]])
+    best = np.array([-1.0, -1.0, np.inf, np.inf])
+    for j in (n - 1, n - 2):
+        _consider(j, T, w, ctx32, ctx16, False, alpha, best)
+    assert best[3] == pytest.approx(1.2)
+    scan(T, w, ctx32, ctx16, False, alpha, P, cols, np.zeros(n, F32), norm[0], n, best)
+    assert (int(best[0]), int(best[1])) == (n - 2, n - 3)
+    assert (best[2], best[3]) == pytest.approx((0.2, 0.8))
+    assert brute_force(T, w, ctx32, ctx16, False, alpha, n)[:2] == (n - 2, n - 3)
 
 
 def test_fallback_is_exact_where_float32_projections_overflow():

@@ -45,6 +45,7 @@ from mapreplay.memory.distance import _consider
 
 COMPONENTS = 8  # k: 8 leave ~0.4 % of HalfCheetah's nodes to measure, 4 leave ~3 %
 SAMPLE = 2000  # positions the components are computed from
+BLOCK = 512  # nodes a pass over the columns covers at once: 2 KiB of acc, in the L1 cache
 MIN_CELLS = 32  # fewer cells are measured fast enough: no projections kept (nor their bytes)
 _SLACK = 1e-5  # relative and absolute (per unit of ||x|| + max ||w_j||) slack; errors are < 1e-6
 _TINY = 1e-30  # absolute slack for subnormal rounding (errors there are < 1e-44)
@@ -70,11 +71,10 @@ def project(js, w, P, cols, maxnorm):
 
 
 @numba.njit(cache=True)
-def squared(x, P, cols, n, acc):
-    """``acc[j] = ||fl32(P x) - cols[:, j]||^2`` in float32 for the n nodes; returns ``||x||``."""
+def projected(x, P):
+    """``(fl32(P x), ||x||)``: the input as the pass compares it."""
     k, d = P.shape
-    for j in range(n):
-        acc[j] = 0.0
+    y = np.empty(k, np.float32)
     s = 0.0
     for i in range(d):
         s += x[i] * x[i]
@@ -82,12 +82,30 @@ def squared(x, P, cols, n, acc):
         t = 0.0
         for i in range(d):
             t += P[c, i] * x[i]
-        y = np.float32(t)
-        col = cols[c]
-        for j in range(n):  # contiguous: vectorised
-            diff = y - col[j]
-            acc[j] += diff * diff
-    return math.sqrt(s)
+        y[c] = np.float32(t)
+    return y, math.sqrt(s)
+
+
+@numba.njit(cache=True, inline="always")
+def _pass(y, cols, start, stop, acc):
+    """``acc[j] = ||y - cols[:, j]||^2`` in float32 for ``start <= j < stop``, through views
+    indexed from 0 (with offset indices the compiler does not vectorise the loop: 7x slower)."""
+    a, m = acc[start:stop], stop - start
+    for j in range(m):
+        a[j] = 0.0
+    for c in range(y.shape[0]):
+        yc, col = y[c], cols[c, start:stop]
+        for j in range(m):  # contiguous: vectorised
+            diff = yc - col[j]
+            a[j] += diff * diff
+
+
+@numba.njit(cache=True)
+def squared(x, P, cols, n, acc):
+    """``acc[j] = ||fl32(P x) - cols[:, j]||^2`` in float32 for the n nodes; returns ``||x||``."""
+    y, xnorm = projected(x, P)
+    _pass(y, cols, 0, n, acc)
+    return xnorm
 
 
 @numba.njit(cache=True, inline="always")
@@ -100,19 +118,31 @@ def limit(bound, alpha0, xnorm, maxnorm):
 
 @numba.njit(cache=True)
 def scan(T, w, ctx32, ctx16, half, alpha, P, cols, acc, maxnorm, n, best):
-    """Every node against the running top two ``best`` (see above): the projected squared
-    distances in one vectorised pass, then, in ascending index order, every node not certainly
-    farther than the second best measured; the second best only falls, and the bar with it."""
-    xnorm = squared(T[0], P, cols, n, acc)
+    """Every node against the running top two ``best`` (see above), in blocks of :data:`BLOCK`
+    nodes: a block's projected squared distances in one vectorised pass (the block's ``acc``
+    stays in the L1 cache), then, unless every one exceeds the bar, in ascending index order,
+    every node not certainly farther than the second best measured; the second best only falls,
+    and the bar with it (so a block skipped whole holds no node that a node-by-node scan would
+    measure)."""
+    y, xnorm = projected(T[0], P)
     bar = limit(best[3], alpha[0], xnorm, maxnorm)
-    for j in range(n):
-        a = acc[j]
-        if a > bar and a < math.inf:
-            continue  # certainly farther than the second best (non-finite: measured)
-        d2 = best[3]
-        _consider(j, T, w, ctx32, ctx16, half, alpha, best)
-        if best[3] < d2:
-            bar = limit(best[3], alpha[0], xnorm, maxnorm)
+    for start in range(0, n, BLOCK):
+        stop = min(start + BLOCK, n)
+        _pass(y, cols, start, stop, acc)
+        hits, a = 0, acc[start:stop]
+        for j in range(stop - start):  # a reduction the compiler vectorises (a view, as above)
+            v = a[j]
+            hits += (v <= bar) | (v != v) | (v == math.inf)  # not (v > bar and v < inf)
+        if hits == 0:
+            continue
+        for j in range(start, stop):
+            a = acc[j]
+            if a > bar and a < math.inf:
+                continue  # certainly farther than the second best (non-finite: measured)
+            d2 = best[3]
+            _consider(j, T, w, ctx32, ctx16, half, alpha, best)
+            if best[3] < d2:
+                bar = limit(best[3], alpha[0], xnorm, maxnorm)
 
 
 def components(w: np.ndarray, n: int, k: int) -> np.ndarray:

@@ -8,10 +8,11 @@ member ``j``. By the triangle inequality, per block,
 
     dist_j >= lb_c = sum_k alpha_k max(0, ||T_k - m_{c,k}|| - r_{c,k})   for every j in c,
 
-so the search measures the cell with the lowest position bound first, then every cell whose
-bound does not exceed the current second-best distance, and skips the others whole: a skipped node's distance
-is strictly larger than the second best, so it is neither of the two best, ties included (ties go
-to the lower index, as brute force's). Inside a cell a node's distance is summed block by block
+so the search measures the cell whose position centre is nearest the input first, then every
+cell whose bound does not exceed the current second-best distance, and skips the others whole: a
+skipped node's distance is strictly larger than the second best, so it is neither of the two
+best, ties included (ties go to the lower index, as brute force's; the order nodes are measured
+in changes neither). Inside a cell a node's distance is summed block by block
 and abandoned once the partial sum exceeds the second best (each block adds a non-negative term,
 so a partial sum never exceeds the whole). Distances are computed in float64 from the stored
 float32 (or float16) values; bounds are widened by a relative 1e-9, far above float64's error.
@@ -41,11 +42,15 @@ from mapreplay.memory.distance import _block, _pair_dist, _visit
 from mapreplay.memory.projection import MIN_CELLS, Projection, scan
 
 _WIDEN = 1e-9  # relative widening of radii and narrowing of bounds (float64 error is ~1e-16)
-# the projection pass instead of the cells once more than 1/16 of the cells stay open: on
-# HalfCheetah's 62k-node map (a_T .55) the pass is cheaper whenever the cells open more than a few
-# percent (1/2: 570 us a search, 1/4: 430, 1/16: 350, always: 330); on maps the cells prune well
-# few cells open and the pass is never taken
-OPEN_SHARE = 16
+# the projection pass instead of the cells once more than 1/64 of the cells stay open: on
+# HalfCheetah's 62k-node map (a_T .55) the pass is cheaper whenever the cells open more than a
+# percent or two (1/16: 342 us a search, 1/32: 190, 1/64: 168, always: 184); on maps the cells
+# prune well few cells open and the pass is never taken
+OPEN_SHARE = 64
+# ...but the projections (36 bytes a node) are only made once more than 1/16 stay open: on the
+# benchmark's random walk a few searches open more than 1/64, and the pass would cost bytes there
+# for nothing
+PROJECT_SHARE = 16
 MIN_SPLIT = 32  # small cells: a visit reads its members' rows scattered over the tables, a miss each
 
 
@@ -70,8 +75,11 @@ def search_cells(
     T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_cells, P, cols, acc, maxnorm, n
 ):
     """See the module docstring. Returns (b, s, dist_b, the cell whose position centre is nearest
-    the input: a new node for it joins that cell, whether more than 1/OPEN_SHARE of the cells stayed open).
-    Every cell's position bound (d operations a cell); the lowest's cell is measured; then the
+    the input: a new node for it joins that cell, how many cells stayed open after the first).
+    Every cell's position bound (d operations a cell); the nearest centre's cell is measured
+    (on HalfCheetah's states many cells' bounds are 0, and the lowest-indexed of them, taken
+    before, left a second best 3.7 times the final one: the pass then measured 506 nodes a
+    search instead of 72); then the
     cells whose bound does not exceed the second best, in order of bound, until one exceeds it
     (it only falls), each measured unless its context blocks' bound added exceeds it too."""
     K1, d = T.shape
@@ -87,7 +95,7 @@ def search_cells(
             nearest, nearest_e = c, e
         lb0[c] = alpha[0] * (e - radii[c, 0]) * (1.0 - _WIDEN) if e > radii[c, 0] else 0.0
     best = np.array([-1.0, -1.0, math.inf, math.inf])
-    first = np.argmin(lb0)  # the lowest bound first: its members make the second best small
+    first = nearest  # its members make the second best small (any order is exact)
     _visit(first, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
     # then the cells whose bound does not exceed that second best, in order (few: sort only them)
     todo = np.empty(n_cells, np.int64)
@@ -98,7 +106,7 @@ def search_cells(
             m += 1
     if m > n_cells // OPEN_SHARE and P.shape[0]:  # the cells prune little: bound node by node instead
         scan(T, w, ctx32, ctx16, half, alpha, P, cols, acc, maxnorm, n, best)
-        return int(best[0]), int(best[1]), best[2], nearest, True
+        return int(best[0]), int(best[1]), best[2], nearest, m
     for c in todo[:m][np.argsort(lb0[todo[:m]])]:
         if lb0[c] > best[3]:
             break  # the second best only falls: every later cell's bound is at least as large
@@ -107,7 +115,7 @@ def search_cells(
             if lb > best[3]:
                 continue
         _visit(c, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
-    return int(best[0]), int(best[1]), best[2], nearest, m > n_cells // OPEN_SHARE
+    return int(best[0]), int(best[1]), best[2], nearest, m
 
 
 @numba.njit(cache=True)
@@ -320,12 +328,13 @@ class CellIndex:
 
     def search(self, T: np.ndarray, nodes: tuple, alpha: np.ndarray) -> tuple[int, int, float, int]:
         P = self.proj
-        b, s, dist, c, wanted = search_cells(T, *nodes, alpha, self.centres, self.radii, self.head,  # type: ignore[call-arg]
+        b, s, dist, c, opened = search_cells(T, *nodes, alpha, self.centres, self.radii, self.head,  # type: ignore[call-arg]
                                              self.nxt, self.n_cells, P.P, P.cols, P.acc, P.maxnorm[0],
                                              self.n)  # fmt: skip
-        if wanted and self.n_cells >= MIN_CELLS:  # (any orthonormal P is exact: when changes nothing)
-            self.fallbacks += P.active
+        self.fallbacks += P.active and opened > self.n_cells // OPEN_SHARE  # (the pass was taken)
+        if opened > self.n_cells // PROJECT_SHARE and self.n_cells >= MIN_CELLS:
             P.refresh(nodes[0], self.n)  # P for the next search, if none yet or the map has doubled
+            # (any orthonormal P is exact: when it is computed changes no result)
         return b, s, dist, c
 
     # -- persistence -------------------------------------------------------------------------
