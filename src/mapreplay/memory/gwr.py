@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from mapreplay.memory import gwr_file
+from mapreplay.memory.adapt import adapt
 from mapreplay.memory.base import Batch
 from mapreplay.memory.chains import Chain, Chains
 from mapreplay.memory.checks import (
@@ -330,27 +331,15 @@ class GWRReplay:
                     self._remove_node(j)
 
     def _adapt(self, b: int, target: np.ndarray) -> None:
-        """Move the BMU and its neighbours toward the input, then habituate them."""
-        p = self.params
+        """Move the BMU and its neighbours toward the input, then habituate them (lines 12, 15:
+        :mod:`~mapreplay.memory.adapt`, float32 as numpy computes it)."""
+        p, f32 = self.params, np.float32
+        consts = (f32(p["eps_b"]), f32(p["eps_n"]), f32(p["tau_b"] * p["kappa"]), f32(p["tau_b"]),
+                  f32(p["tau_n"] * p["kappa"]), f32(p["tau_n"]))  # fmt: skip
         nbrs = self.neighbours.neighbours(b)
-        w, ctx, h = self.nodes.w, self.nodes.ctx, self.nodes.h
-        x, C = target[0], target[1:]
-        # w_b += eps_B * h_b * (x - w_b);  c_{b,k} += eps_B * h_b * (C_k - c_{b,k})
-        # (float32 arithmetic; a float16 context is rounded once, when stored)
-        step_b = np.float32(p["eps_b"]) * h[b]
-        w[b] += step_b * (x - w[b])
-        ctx[b] += step_b * (C - ctx[b])
-        # every neighbour n: w_n += eps_N * h_n * (x - w_n), same for its contexts
-        if len(nbrs):
-            step_n = np.float32(p["eps_n"]) * h[nbrs]
-            w[nbrs] += step_n[:, None] * (x - w[nbrs])
-            ctx[nbrs] += step_n[:, None, None] * (C - ctx[nbrs])
-        self.cells.moved(np.append(nbrs, b), self._nodes())  # the search's bounds cover them again
-        # habituation: h <- h + tau * kappa * (1 - h) - tau  (tau_B for b, tau_N for neighbours)
-        tb, tn, kappa = p["tau_b"], p["tau_n"], p["kappa"]
-        h[b] += np.float32(tb * kappa) * (1 - h[b]) - np.float32(tb)
-        if len(nbrs):
-            h[nbrs] += np.float32(tn * kappa) * (1 - h[nbrs]) - np.float32(tn)
+        nodes = self._nodes()
+        adapt(b, nbrs, target, *nodes, self.nodes.h, *consts)  # type: ignore[call-arg]
+        self.cells.moved(np.append(nbrs, b), nodes)  # the search's bounds cover them again
 
     def _link(self, p: int, j: int, action: np.ndarray, reward: float) -> None:
         """Temporal edge ``p -> j``: Eq. 3 ``T^C += 1``; Eqs. 4-5 average action and reward
