@@ -26,7 +26,7 @@ exact), so bounds stay tight at O(1) amortised cost per move; a cell that outgro
 
 Cost: one pass over the cells' centres (a few sqrt(N) of them, the position block of each) and the
 members of the few cells the bound cannot rule out, instead of a pass over all N positions (where
-more than a sixteenth of the cells stay open, :mod:`~mapreplay.memory.projection`'s node bound
+more than a sixty-fourth of the cells stay open, :mod:`~mapreplay.memory.projection`'s node bound
 instead).
 """
 
