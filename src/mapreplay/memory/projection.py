@@ -1,37 +1,47 @@
-"""The search's fallback where cells prune little: a lower bound from projected positions.
+"""The search's fallback where cells prune little: a lower bound from projected positions, on a grid.
 
 Where the states fill many dimensions (HalfCheetah's 17) the cells' bounds rule out few cells:
 the search would measure most nodes in full. For an orthonormal ``P`` (``k`` rows, the top
 principal components of the positions) and every vector ``v``, ``||P v|| <= ||v||``, so
 
-    dist_j >= alpha_0 ||x - w_j|| >= alpha_0 ||P x - P w_j||,
+    dist_j >= alpha_0 ||x - w_j|| >= alpha_0 ||P x - P w_j|| >= alpha_0 ||P_2 x - P_2 w_j||
 
-and a pass over the stored ``P w_j`` (``k`` values a node, ``k = min(8, d)``) rules out all but
-a few nodes; the others are measured exactly (:func:`~mapreplay.memory.distance._consider`). Any
-orthonormal ``P`` keeps the search exact, so when ``P`` is computed (the first time the map
-needs the fallback, again whenever the map has doubled since) changes no result; projections are
-derived data, never saved: a loaded map computes them when its search first needs them (its
-:attr:`nbytes` lacks them until then).
+(``P_2``: the first two rows), and the projections rule out all but a few nodes; the others are
+measured exactly (:func:`~mapreplay.memory.distance._consider`). Any orthonormal ``P`` keeps the
+search exact, so when ``P`` is computed (the first time the map needs the fallback, again
+whenever the map has doubled since) changes no result; projections are derived data, never
+saved: a loaded map computes them when its search first needs them (its :attr:`nbytes` lacks
+them until then).
 
-Layout: the projections are float32 and column-major, ``cols[c, j] = (P w_j)_c``, so the pass
-(:func:`squared`) runs down k contiguous columns, which the compiler vectorises (8 float32 at a
-time); with float64 rows it took twice as long on HalfCheetah's map. One scalar, ``maxnorm``,
-is at least every node's ``||w_j||`` (raised whenever a node is projected, never lowered until
-``P`` is recomputed), for the rounding slack below.
+Layout: a **snapshot** of every node's projection (float32 rows of ``k`` values) sorted by the
+cell of a square grid over the first two components that holds it (``cstart[g]`` to
+``cstart[g + 1]``; about :data:`PER_CELL` nodes a cell when the grid is laid out), so that a
+search reads only the grid cells within the bar of the input, each a contiguous run of rows
+(read node by node through a linked list the same nodes took 1.6x as long when the caches were
+cold, as they are after an agent update). A grid cell's box bounds its rows' first two
+coordinates, so ``alpha_0`` times the box's distance to ``P_2 x`` bounds every member at once. A node
+that moves or is new leaves the snapshot (its slot is marked -1) and joins the **dirty** list,
+read first (it holds the latest BMUs, near the next input) with its projection computed afresh;
+once :data:`DIRTY_MAX` nodes are dirty, the snapshot is rebuilt from its live rows and the dirty
+nodes' (a counting sort, O(n k)). A node whose projection is not finite (float32 overflows past
+1.8e19 a component; the map admits values up to 1e38) is kept in an extra cell that every
+search reads; an input whose projection is not finite measures every node.
 
 Floating point, with ``u = 2^-24`` (float32's unit roundoff): ``P`` comes from ``eigh`` of a
 symmetric d x d matrix, orthonormal to ~1e-15, so ``||P v|| <= (1 + 1e-14) ||v||``; ``P w_j`` and
 ``P x`` are computed in float64 and rounded to float32, each component off by at most ``u
-||w_j||`` or ``u ||x||``; the pass's difference, square and sum of k = 8 terms in float32 add a
-relative ``(k + 2) u`` at most. So the computed ``sqrt(acc_j)`` is within a relative ``1e-6`` and an
-absolute ``1e-6 (||x|| + ||w_j||)`` of the exact ``||P (x - w_j)||`` (``sqrt(k) u < 2e-7``,
-``(k + 2) u < 6e-7``), and :func:`~mapreplay.memory.distance.node_dist`'s float64 sum is below the
-exact ``alpha_0 ||x - w_j||`` by a relative ~``d 1.1e-16`` at most. A node is skipped only when
-``acc_j`` exceeds the square of :func:`limit`'s ``L = (limit / alpha_0 + S (||x|| + maxnorm)) /
-(1 - S) + 1e-30`` with ``S = 1e-5``, ten times those errors (the ``1e-30`` covers subnormal
-rounding), so every skipped node's distance exceeds ``limit``. A non-finite ``acc_j`` (float32
-overflows past 1.8e19 per component; the map admits values up to 1e38) never skips a node: it is
-measured.
+||w_j||`` or ``u ||x||``; a node's float32 difference, square and sum of k = 8 terms add a
+relative ``(k + 2) u`` at most, and a box's distance (float64, from float32 coordinates and box
+edges widened by 1e-9 relative) is below the exact distance of its members' stored rows. So
+the computed ``sqrt(acc_j)`` (and a box's distance) is within a relative ``1e-6`` and an absolute
+``1e-6 (||x|| + ||w_j||)`` of (or below) the exact ``||P (x - w_j)||``, and
+:func:`~mapreplay.memory.distance.node_dist`'s float64 sum is below the exact ``alpha_0 ||x -
+w_j||`` by a relative ~``d 1.1e-16`` at most. A node (or a grid cell) is skipped only when its
+squared distance exceeds the square of :func:`limit`'s ``L = (limit / alpha_0 + S (||x|| +
+maxnorm)) / (1 - S) + 1e-30`` with ``S = 1e-5``, ten times those errors (the ``1e-30`` covers
+subnormal rounding), so every skipped node's distance exceeds ``limit``. ``maxnorm`` is at least
+every node's ``||w_j||`` (raised whenever a node is projected, never lowered until ``P`` is
+recomputed).
 """
 
 from __future__ import annotations
@@ -43,20 +53,23 @@ import numpy as np
 
 from mapreplay.memory.distance import _consider
 
-COMPONENTS = 8  # k: 8 leave ~0.4 % of HalfCheetah's nodes to measure, 4 leave ~3 %
+COMPONENTS = 8  # k: 8 leave ~0.1 % of HalfCheetah's nodes to measure, 4 leave ~1 %
 SAMPLE = 2000  # positions the components are computed from
-BLOCK = 512  # nodes a pass over the columns covers at once: 2 KiB of acc, in the L1 cache
 MIN_CELLS = 32  # fewer cells are measured fast enough: no projections kept (nor their bytes)
+PER_CELL = 32  # nodes a grid cell holds on average when the grid is laid out
+DIRTY_MAX = 256  # nodes that changed since the snapshot, read one by one, before it is rebuilt
 _SLACK = 1e-5  # relative and absolute (per unit of ||x|| + max ||w_j||) slack; errors are < 1e-6
 _TINY = 1e-30  # absolute slack for subnormal rounding (errors there are < 1e-44)
+_BOX_WIDEN = 1e-9  # grid-cell edges widened (relative): a row on an edge lies in the box
 
 
 @numba.njit(cache=True)
-def project(js, w, P, cols, maxnorm):
-    """``cols[:, j] = P w_j`` (computed in float64 from the stored w, stored float32) for every
-    j in ``js``, and ``maxnorm[0]`` raised to cover their ``||w_j||``."""
+def project_rows(js, w, P, rows, maxnorm):
+    """``rows[m] = fl32(P w_j)`` (computed in float64 from the stored w) for ``j = js[m]``, and
+    ``maxnorm[0]`` raised to cover their ``||w_j||``."""
     k, d = P.shape
-    for j in js:
+    for m in range(len(js)):
+        j = js[m]
         s = 0.0
         for i in range(d):
             s += np.float64(w[j, i]) * np.float64(w[j, i])
@@ -64,7 +77,7 @@ def project(js, w, P, cols, maxnorm):
             t = 0.0
             for i in range(d):
                 t += P[c, i] * np.float64(w[j, i])
-            cols[c, j] = np.float32(t)
+            rows[m, c] = np.float32(t)
         norm = math.sqrt(s)
         if norm > maxnorm[0]:
             maxnorm[0] = norm
@@ -72,7 +85,7 @@ def project(js, w, P, cols, maxnorm):
 
 @numba.njit(cache=True)
 def projected(x, P):
-    """``(fl32(P x), ||x||)``: the input as the pass compares it."""
+    """``(fl32(P x), ||x||)``: the input as the search compares it."""
     k, d = P.shape
     y = np.empty(k, np.float32)
     s = 0.0
@@ -87,62 +100,146 @@ def projected(x, P):
 
 
 @numba.njit(cache=True, inline="always")
-def _pass(y, cols, start, stop, acc):
-    """``acc[j] = ||y - cols[:, j]||^2`` in float32 for ``start <= j < stop``, through views
-    indexed from 0 (with offset indices the compiler does not vectorise the loop: 7x slower)."""
-    a, m = acc[start:stop], stop - start
-    for j in range(m):
-        a[j] = 0.0
-    for c in range(y.shape[0]):
-        yc, col = y[c], cols[c, start:stop]
-        for j in range(m):  # contiguous: vectorised
-            diff = yc - col[j]
-            a[j] += diff * diff
-
-
-@numba.njit(cache=True)
-def squared(x, P, cols, n, acc):
-    """``acc[j] = ||fl32(P x) - cols[:, j]||^2`` in float32 for the n nodes; returns ``||x||``."""
-    y, xnorm = projected(x, P)
-    _pass(y, cols, 0, n, acc)
-    return xnorm
-
-
-@numba.njit(cache=True, inline="always")
 def limit(bound, alpha0, xnorm, maxnorm):
-    """The square that ``acc_j`` must exceed for node j to be skipped at a second-best distance
-    ``bound`` (see above); infinite for an infinite bound."""
+    """The square that a node's ``acc_j`` must exceed for it to be skipped at a second-best
+    distance ``bound`` (see above); infinite for an infinite bound."""
     L = (bound / alpha0 + _SLACK * (xnorm + maxnorm)) / (1.0 - _SLACK) + _TINY
     return L * L * (1.0 + 1e-12)
 
 
+@numba.njit(cache=True, inline="always")
+def _squared(y, rows, m):
+    """``||y - rows[m]||^2`` in float32."""
+    acc = np.float32(0.0)
+    for c in range(y.shape[0]):
+        diff = y[c] - rows[m, c]
+        acc += diff * diff
+    return acc
+
+
 @numba.njit(cache=True)
-def scan(T, w, ctx32, ctx16, half, alpha, P, cols, acc, maxnorm, n, best):
-    """Every node against the running top two ``best`` (see above), in blocks of :data:`BLOCK`
-    nodes: a block's projected squared distances in one vectorised pass (the block's ``acc``
-    stays in the L1 cache), then, unless every one exceeds the bar, in ascending index order,
-    every node not certainly farther than the second best measured; the second best only falls,
-    and the bar with it (so a block skipped whole holds no node that a node-by-node scan would
-    measure)."""
+def grid_cell(r0, r1, geo, shape):
+    """The grid cell of a row whose first two coordinates are (r0, r1): row-major over
+    ``shape = (G0, G1)`` from ``geo = (origin_0, origin_1, width)``, the outermost cells reaching to
+    infinity; ``G0 * G1`` (the extra cell every search reads) when either is not finite."""
+    if not (math.isfinite(r0) and math.isfinite(r1)):
+        return shape[0] * shape[1]
+    a = min(max(math.floor((r0 - geo[0]) / geo[2]), 0.0), shape[0] - 1.0)
+    b = min(max(math.floor((r1 - geo[1]) / geo[2]), 0.0), shape[1] - 1.0)
+    return int(a) * shape[1] + int(b)
+
+
+@numba.njit(cache=True, inline="always")
+def _edge_gap(y, i, G, origin, width):
+    """How far ``y`` lies outside grid column (or row) ``i`` of ``G`` (0 inside), in float64."""
+    lo = origin + i * width if i > 0 else -math.inf
+    hi = origin + (i + 1) * width if i < G - 1 else math.inf
+    pad = _BOX_WIDEN * (abs(origin) + (G + 1) * width)
+    if y < lo - pad:
+        return lo - pad - y
+    if y > hi + pad:
+        return y - hi - pad
+    return 0.0
+
+
+@numba.njit(cache=True)
+def scan(T, w, ctx32, ctx16, half, alpha, P, maxnorm, geo, shape, cstart, snode, srows, dirty, n_dirty, n,
+         best):
+    """Every node against the running top two ``best`` (see above): the dirty nodes, then the grid
+    cells whose box lies within the bar, then the extra cell; in each, every node not certainly
+    farther than the second best is measured. The second best only falls, and the bar with it."""
     y, xnorm = projected(T[0], P)
+    for c in range(y.shape[0]):
+        if not math.isfinite(y[c]):  # the input's projection overflowed: no bound holds
+            for j in range(n):
+                _consider(j, T, w, ctx32, ctx16, half, alpha, best)
+            return
+    k, d = P.shape
     bar = limit(best[3], alpha[0], xnorm, maxnorm)
-    for start in range(0, n, BLOCK):
-        stop = min(start + BLOCK, n)
-        _pass(y, cols, start, stop, acc)
-        hits, a = 0, acc[start:stop]
-        for j in range(stop - start):  # a reduction the compiler vectorises (a view, as above)
-            v = a[j]
-            hits += (v <= bar) | (v != v) | (v == math.inf)  # not (v > bar and v < inf)
-        if hits == 0:
+    row = np.empty((1, k), np.float32)
+    one, norm = np.empty(1, np.int64), np.zeros(1)
+    for m in range(n_dirty):  # their projections afresh, not from the snapshot
+        one[0] = dirty[m]
+        project_rows(one, w, P, row, norm)
+        a = _squared(y, row, 0)
+        if a > bar and a < math.inf:
             continue
-        for j in range(start, stop):
-            a = acc[j]
-            if a > bar and a < math.inf:
-                continue  # certainly farther than the second best (non-finite: measured)
-            d2 = best[3]
-            _consider(j, T, w, ctx32, ctx16, half, alpha, best)
-            if best[3] < d2:
-                bar = limit(best[3], alpha[0], xnorm, maxnorm)
+        d2 = best[3]
+        _consider(dirty[m], T, w, ctx32, ctx16, half, alpha, best)
+        if best[3] < d2:
+            bar = limit(best[3], alpha[0], xnorm, maxnorm)
+    G0, G1 = shape[0], shape[1]
+    span = math.sqrt(bar)  # the first two coordinates of a node to measure lie within this
+    lo0, hi0, lo1, hi1 = 0, G0 - 1, 0, G1 - 1
+    if span < math.inf:
+        lo0 = int(min(max(math.floor((y[0] - span - geo[0]) / geo[2]) - 1.0, 0.0), G0 - 1.0))
+        hi0 = int(min(max(math.floor((y[0] + span - geo[0]) / geo[2]) + 1.0, 0.0), G0 - 1.0))
+        lo1 = int(min(max(math.floor((y[1] - span - geo[1]) / geo[2]) - 1.0, 0.0), G1 - 1.0))
+        hi1 = int(min(max(math.floor((y[1] + span - geo[1]) / geo[2]) + 1.0, 0.0), G1 - 1.0))
+    for a0 in range(lo0, hi0 + 1):
+        e0 = _edge_gap(np.float64(y[0]), a0, G0, geo[0], geo[2])
+        for a1 in range(lo1, hi1 + 1):
+            e1 = _edge_gap(np.float64(y[1]), a1, G1, geo[1], geo[2])
+            if e0 * e0 + e1 * e1 > bar:
+                continue  # every row in this box is farther than the bar
+            g = a0 * G1 + a1
+            for s in range(cstart[g], cstart[g + 1]):
+                j = snode[s]
+                if j < 0:
+                    continue  # moved since the snapshot: read from the dirty list
+                a = _squared(y, srows, s)
+                if a > bar and a < math.inf:
+                    continue
+                d2 = best[3]
+                _consider(j, T, w, ctx32, ctx16, half, alpha, best)
+                if best[3] < d2:
+                    bar = limit(best[3], alpha[0], xnorm, maxnorm)
+    for s in range(cstart[G0 * G1], cstart[G0 * G1 + 1]):  # projections that are not finite
+        if snode[s] >= 0:
+            _consider(snode[s], T, w, ctx32, ctx16, half, alpha, best)
+
+
+@numba.njit(cache=True)
+def sort_rows(nodes, rows, geo, shape, cstart, snode, srows, spos):
+    """The snapshot: ``nodes`` (with their ``rows``) in grid-cell order, ascending index within a
+    cell; ``spos[j]``, node j's slot."""
+    cells = shape[0] * shape[1] + 1
+    of = np.empty(len(nodes), np.int64)
+    cstart[:] = 0
+    for m in range(len(nodes)):
+        of[m] = grid_cell(np.float64(rows[m, 0]), np.float64(rows[m, 1]), geo, shape)
+        cstart[of[m] + 1] += 1
+    for g in range(cells):
+        cstart[g + 1] += cstart[g]
+    fill = cstart[:cells].copy()
+    for m in range(len(nodes)):
+        s = fill[of[m]]
+        fill[of[m]] += 1
+        snode[s] = nodes[m]
+        srows[s] = rows[m]
+        spos[nodes[m]] = s
+
+
+@numba.njit(cache=True)
+def mark_dirty(js, w, maxnorm, snode, spos, is_dirty, dirty, n_dirty):
+    """Nodes ``js`` changed: out of the snapshot, into the dirty list, ``maxnorm`` raised to
+    cover their ``||w_j||``; returns the list's new length."""
+    d = w.shape[1]
+    for j in js:
+        s = 0.0
+        for i in range(d):
+            s += np.float64(w[j, i]) * np.float64(w[j, i])
+        if math.sqrt(s) > maxnorm[0]:
+            maxnorm[0] = math.sqrt(s)
+        if is_dirty[j]:
+            continue
+        if spos[j] >= 0:
+            snode[spos[j]] = -1
+            spos[j] = -1
+        is_dirty[j] = 1
+        dirty[n_dirty] = j
+        n_dirty += 1
+    return n_dirty
 
 
 def components(w: np.ndarray, n: int, k: int) -> np.ndarray:
@@ -154,71 +251,187 @@ def components(w: np.ndarray, n: int, k: int) -> np.ndarray:
     return np.ascontiguousarray(vecs[:, ::-1][:, :k].T)
 
 
+def layout(rows: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The grid over the first two coordinates of ``rows``: ``geo = (origin_0, origin_1,
+    width)`` and ``shape = (G0, G1)``, square cells over the central 98 % of each coordinate,
+    about :data:`PER_CELL` nodes a cell (a grid of one cell where the rows do not spread)."""
+    r = rows[:n, :2].astype(np.float64)
+    r = r[np.isfinite(r).all(axis=1)]
+    if len(r) < 2:
+        return np.array([0.0, 0.0, 1.0]), np.array([1, 1], np.int64)
+    lo, hi = np.percentile(r, 1, axis=0), np.percentile(r, 99, axis=0)
+    extent = np.maximum(hi - lo, 0.0)
+    cells = max(1.0, len(r) / PER_CELL)
+    if extent.min() > 0:
+        width = math.sqrt(extent[0] * extent[1] / cells)
+    else:  # the rows lie on a line (or a point): cells along it
+        width = max(extent.max(), 1.0) / cells
+    if not (math.isfinite(width) and width > 0):
+        return np.array([0.0, 0.0, 1.0]), np.array([1, 1], np.int64)
+    G = np.minimum(np.maximum(np.ceil(extent / width), 1), 4096).astype(np.int64)
+    return np.array([lo[0], lo[1], width]), G
+
+
 class Projection:
-    """``P`` and the projections ``P w_j`` of one map's nodes (float32, column-major: ``k`` values
-    a node), kept up to date by the cell index where positions change; ``acc``, the pass's
-    scratch (float32, one a node). Empty until the search first needs the fallback."""
+    """``P``, the snapshot of the nodes' projections ``P w_j`` on its grid, and the dirty list,
+    kept up to date by the cell index where positions change. Empty until the search first
+    needs the fallback.
+
+    Per node: the snapshot's row (``k`` float32), node id (int32) and the node's slot (int32),
+    and a dirty flag (1 byte); per grid cell, where its run starts (int64)."""
 
     def __init__(self, dim: int, node_capacity: int):
         self.dim, self.n_at = dim, 0  # n_at: the nodes P was computed from (0: none yet)
         self.P = np.zeros((0, dim), np.float64)
-        self.cols = np.zeros((0, 0), np.float32)
-        self.acc = np.zeros(0, np.float32)
         self.maxnorm = np.zeros(1, np.float64)
+        self.geo, self.shape = np.array([0.0, 0.0, 1.0]), np.array([1, 1], np.int64)
+        self.cstart = np.zeros(3, np.int64)
+        self.snode = np.zeros(0, np.int32)
+        self.srows = np.zeros((0, 0), np.float32)
+        self.spos = np.zeros(0, np.int32)
+        self.is_dirty = np.zeros(0, np.uint8)
+        self.dirty = np.zeros(0, np.int64)
+        self.n_dirty, self.n = 0, 0
         self._capacity = node_capacity
 
     @property
     def active(self) -> bool:
         return self.n_at > 0
 
+    def _arrays(self) -> tuple[np.ndarray, ...]:
+        return (self.P, self.maxnorm, self.cstart, self.snode, self.srows, self.spos, self.is_dirty,
+                self.dirty)  # fmt: skip
+
     @property
     def nbytes(self) -> int:
         if not self.active:
             return 0
-        return self.P.nbytes + self.cols.nbytes + self.acc.nbytes + self.maxnorm.nbytes
+        return sum(a.nbytes for a in self._arrays()) + self.geo.nbytes + self.shape.nbytes
 
     def used_nbytes(self, n: int) -> int:
-        k = self.cols.shape[0]
-        return self.P.nbytes + n * (k + 1) * 4 + self.maxnorm.nbytes if self.active else 0
+        if not self.active:
+            return 0
+        k = self.srows.shape[1]
+        return (self.P.nbytes + self.maxnorm.nbytes + self.cstart.nbytes + self.dirty.nbytes
+                + n * (4 * k + 4 + 4 + 1) + self.geo.nbytes + self.shape.nbytes)  # fmt: skip
 
     def grow_nodes(self, capacity: int) -> None:
         self._capacity = capacity
         if self.active:
-            cols = np.zeros((self.cols.shape[0], capacity), np.float32)
-            cols[:, : self.cols.shape[1]] = self.cols
-            self.cols, self.acc = cols, np.zeros(capacity, np.float32)
+            for name, fill in (("snode", -1), ("spos", -1), ("is_dirty", 0)):
+                old = getattr(self, name)
+                new = np.full(capacity, fill, old.dtype)
+                new[: len(old)] = old
+                setattr(self, name, new)
+            srows = np.zeros((capacity, self.srows.shape[1]), np.float32)
+            srows[: len(self.srows)] = self.srows
+            self.srows = srows
 
     def refresh(self, w: np.ndarray, n: int) -> None:
-        """Compute ``P`` if there is none or the map has doubled since, and then every node's
-        projection (O(n k d))."""
+        """Compute ``P`` if there is none or the map has doubled since, then every node's
+        projection (O(n k d)), the grid and the snapshot."""
         if self.active and n < 2 * self.n_at:
             return
         k = min(COMPONENTS, self.dim)
         self.P = components(w, n, k)
-        self.cols = np.zeros((k, self._capacity), np.float32)
-        self.acc = np.zeros(self._capacity, np.float32)
         self.maxnorm = np.zeros(1, np.float64)
-        self.n_at = max(n, 1)
-        project(np.arange(n), w, self.P, self.cols, self.maxnorm)
+        self.n_at, self.n = max(n, 1), n
+        rows = np.zeros((n, k), np.float32)
+        project_rows(np.arange(n), w, self.P, rows, self.maxnorm)
+        self.geo, self.shape = layout(rows, n)
+        cap = self._capacity
+        self.snode, self.spos = np.full(cap, -1, np.int32), np.full(cap, -1, np.int32)
+        self.srows, self.is_dirty = np.zeros((cap, k), np.float32), np.zeros(cap, np.uint8)
+        self.dirty, self.n_dirty = np.zeros(DIRTY_MAX + 64, np.int64), 0
+        self.cstart = np.zeros(int(self.shape.prod()) + 2, np.int64)
+        sort_rows(np.arange(n), rows, self.geo, self.shape, self.cstart, self.snode, self.srows, self.spos)
 
-    def moved(self, js: np.ndarray, w: np.ndarray) -> None:
-        if self.n_at:
-            project(js, w, self.P, self.cols, self.maxnorm)
+    def rebuild(self, w: np.ndarray) -> None:
+        """The snapshot again, from its live rows and the dirty nodes' projections afresh."""
+        n, k = self.n, self.srows.shape[1]
+        used = int(self.cstart[-1])
+        live = np.flatnonzero(self.snode[:used] >= 0)
+        dirty = self.dirty[: self.n_dirty].copy()
+        fresh = np.zeros((len(dirty), k), np.float32)
+        project_rows(dirty, w, self.P, fresh, self.maxnorm)
+        nodes = np.concatenate([self.snode[live].astype(np.int64), dirty])
+        rows = np.concatenate([self.srows[live], fresh])
+        if len(nodes) != n:
+            raise RuntimeError(f"projection snapshot out of step: {len(nodes)} rows for {n} nodes")
+        self.is_dirty[dirty] = 0
+        self.n_dirty = 0
+        self.snode[:] = -1
+        sort_rows(nodes, rows, self.geo, self.shape, self.cstart, self.snode, self.srows, self.spos)
 
-    def inserted(self, j: int, w: np.ndarray) -> None:
-        if self.n_at:
-            project(np.array([j]), w, self.P, self.cols, self.maxnorm)
+    def changed(self, js: np.ndarray, w: np.ndarray, n: int) -> None:
+        """Nodes ``js`` moved or are new (the map now holds ``n``)."""
+        if not self.n_at:
+            return
+        js = np.asarray(js, np.int64)
+        if self.n_dirty + len(js) > len(self.dirty):  # (before n counts a new node)
+            if self.n_dirty:
+                self.rebuild(w)
+            if len(js) > len(self.dirty):
+                self.dirty = np.zeros(len(js) + DIRTY_MAX, np.int64)
+        self.n = n
+        self.n_dirty = mark_dirty(js, w, self.maxnorm, self.snode, self.spos, self.is_dirty, self.dirty,
+                                  self.n_dirty)  # fmt: skip
+        if self.n_dirty >= DIRTY_MAX:
+            self.rebuild(w)
 
-    def renamed(self, last: int, r: int) -> None:
-        """The last node takes index r (swap-remove): its position, hence its projection."""
-        if self.n_at:
-            self.cols[:, r] = self.cols[:, last]
+    def removed(self, r: int, last: int) -> None:
+        """Node r is gone, and the last node ``last`` takes index r (swap-remove: its position,
+        hence its projection, moves with it)."""
+        if not self.n_at:
+            return
+        self._forget(r)
+        if r != last:
+            if self.is_dirty[last]:
+                self.dirty[int(np.flatnonzero(self.dirty[: self.n_dirty] == last)[0])] = r
+                self.is_dirty[last], self.is_dirty[r] = 0, 1
+            else:
+                s = int(self.spos[last])
+                self.snode[s], self.spos[r], self.spos[last] = r, s, -1
+        self.n = last
+
+    def _forget(self, j: int) -> None:
+        if self.is_dirty[j]:
+            m = int(np.flatnonzero(self.dirty[: self.n_dirty] == j)[0])
+            self.dirty[m] = self.dirty[self.n_dirty - 1]
+            self.n_dirty -= 1
+            self.is_dirty[j] = 0
+        else:
+            self.snode[self.spos[j]] = -1
+            self.spos[j] = -1
+
+    def search_args(self) -> tuple:
+        """What :func:`scan` takes after the node tables and alpha."""
+        return (self.P, self.maxnorm[0], self.geo, self.shape, self.cstart, self.snode, self.srows,
+                self.dirty, self.n_dirty)  # fmt: skip
 
     def check(self, w: np.ndarray, n: int) -> bool:
-        """Every stored projection is what :func:`project` computes from the node's position, and
-        ``maxnorm`` covers every node's ``||w_j||``."""
+        """Every node is once in the snapshot (its row what :func:`project_rows` computes from
+        its position, in the grid cell of that row) or in the dirty list, and ``maxnorm`` covers
+        every node's ``||w_j||``."""
         if not self.active:
             return True
-        want, norm = np.zeros_like(self.cols), np.zeros(1, np.float64)
-        project(np.arange(n), w, self.P, want, norm)
-        return bool(np.array_equal(want[:, :n], self.cols[:, :n]) and norm[0] <= self.maxnorm[0])
+        k = self.srows.shape[1]
+        want, norm = np.zeros((n, k), np.float32), np.zeros(1, np.float64)
+        project_rows(np.arange(n), w, self.P, want, norm)
+        seen = np.zeros(n, np.int64)
+        G = int(self.shape.prod())
+        for g in range(G + 1):
+            for s in range(int(self.cstart[g]), int(self.cstart[g + 1])):
+                j = int(self.snode[s])
+                if j < 0:
+                    continue
+                cell = grid_cell(float(self.srows[s, 0]), float(self.srows[s, 1]), self.geo, self.shape)
+                if j >= n or self.spos[j] != s or cell != g:
+                    return False
+                if not np.array_equal(self.srows[s], want[j]):
+                    return False
+                seen[j] += 1
+        dirty = self.dirty[: self.n_dirty]
+        seen[dirty[dirty < n]] += 1
+        flags_ok = np.array_equal(np.flatnonzero(self.is_dirty[:n]), np.sort(dirty))
+        return bool((seen == 1).all() and flags_ok and norm[0] <= self.maxnorm[0])

@@ -71,9 +71,7 @@ def _cell_bound(T, centres, radii, alpha, c, first_block):
 
 
 @numba.njit(cache=True)
-def search_cells(
-    T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_cells, P, cols, acc, maxnorm, n
-):
+def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_cells, grid, n):
     """See the module docstring. Returns (b, s, dist_b, the cell whose position centre is nearest
     the input: a new node for it joins that cell, how many cells stayed open after the first).
     Every cell's position bound (d operations a cell); the nearest centre's cell is measured
@@ -104,8 +102,10 @@ def search_cells(
         if c != first and lb0[c] <= best[3]:
             todo[m] = c
             m += 1
-    if m > n_cells // OPEN_SHARE and P.shape[0]:  # the cells prune little: bound node by node instead
-        scan(T, w, ctx32, ctx16, half, alpha, P, cols, acc, maxnorm, n, best)
+    if m > n_cells // OPEN_SHARE and grid[0].shape[0]:  # the cells prune little: projections instead
+        P, maxnorm, geo, shape, cstart, snode, srows, dirty, n_dirty = grid
+        scan(T, w, ctx32, ctx16, half, alpha, P, maxnorm, geo, shape, cstart, snode, srows, dirty, n_dirty, n,
+             best)  # fmt: skip
         return int(best[0]), int(best[1]), best[2], nearest, m
     for c in todo[:m][np.argsort(lb0[todo[:m]])]:
         if lb0[c] > best[3]:
@@ -291,7 +291,7 @@ class CellIndex:
     def insert(self, j: int, c: int, nodes: tuple, alpha: np.ndarray, n: int) -> None:
         """Node j (already stored) joins cell c; a cell grown past its limit is split."""
         self.n = n
-        self.proj.inserted(j, nodes[0])
+        self.proj.changed(np.array([j]), nodes[0], n)
         link(j, c, *nodes, self.centres, self.radii, self.head, self.nxt, self.count, self.cell_of)  # type: ignore[call-arg]
         if self.count[c] > max(MIN_SPLIT, math.isqrt(n) // 2):
             new = self._reserve_cell()
@@ -302,7 +302,7 @@ class CellIndex:
     def moved(self, js: np.ndarray, nodes: tuple) -> None:
         """Nodes ``js`` moved: their cells' radii cover them again; a cell whose members have
         moved as often as it has members is re-measured."""
-        self.proj.moved(js, nodes[0])
+        self.proj.changed(js, nodes[0], self.n)
         moved(js, *nodes, self.centres, self.radii, self.head, self.nxt, self.count, self.moves,  # type: ignore[call-arg]
               self.cell_of)  # fmt: skip
 
@@ -322,15 +322,14 @@ class CellIndex:
         """Node r leaves its cell; the last node ``last`` then takes index r (swap-remove)."""
         self.count[self._relink(r, int(self.nxt[r]))] -= 1
         self.n = last
-        self.proj.renamed(last, r)
+        self.proj.removed(r, last)
         if r != last:
             self.nxt[r], self.cell_of[r] = self.nxt[last], self._relink(last, r)
 
     def search(self, T: np.ndarray, nodes: tuple, alpha: np.ndarray) -> tuple[int, int, float, int]:
         P = self.proj
         b, s, dist, c, opened = search_cells(T, *nodes, alpha, self.centres, self.radii, self.head,  # type: ignore[call-arg]
-                                             self.nxt, self.n_cells, P.P, P.cols, P.acc, P.maxnorm[0],
-                                             self.n)  # fmt: skip
+                                             self.nxt, self.n_cells, P.search_args(), self.n)  # fmt: skip
         self.fallbacks += P.active and opened > self.n_cells // OPEN_SHARE  # (the pass was taken)
         if opened > self.n_cells // PROJECT_SHARE and self.n_cells >= MIN_CELLS:
             P.refresh(nodes[0], self.n)  # P for the next search, if none yet or the map has doubled
