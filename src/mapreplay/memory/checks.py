@@ -103,7 +103,7 @@ def _number(name: str, value: Any) -> float:
 def check_scalar(name: str, value: Any, limit: float | None = None, why: str = "") -> float:
     """``value`` as a finite Python float (bools, strings and sequences refused); with ``limit``,
     also within ``+-limit`` (``why`` says why, in the message)."""
-    out = _number(name, value)
+    out = value if type(value) is float else _number(name, value)  # (a plain float: the hot path)
     if not math.isfinite(out):
         raise ValueError(f"{name} must be finite; got {out}")
     if limit is not None and abs(out) > limit:
