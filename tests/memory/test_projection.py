@@ -216,8 +216,10 @@ def test_scan_reads_only_the_cells_within_the_bar_and_the_dirty_nodes():
         for j in (n - 1, n - 2):
             _consider(j, T, w, ctx32, ctx16, half, alpha, best)
         assert best[3] == 1.25
+        drows = np.zeros((len(dirty), 2), F32)
+        project_rows(np.array(dirty, np.int64), w, P, drows, np.zeros(1))  # as mark_dirty stores them
         scan(T, w, ctx32, ctx16, half, alpha, P, norm[0], geo, shape, cstart, snode, srows,
-             np.array(dirty, np.int64), len(dirty), n, best)  # fmt: skip
+             np.array(dirty, np.int64), drows, len(dirty), n, best)  # fmt: skip
         return (int(best[0]), int(best[1])), (best[2], best[3])
 
     ids, dists = run([])
@@ -259,7 +261,7 @@ def test_projections_that_overflow_float32_are_always_measured():
         _consider(0, T, w, ctx32, ctx16, False, alpha, best)
         _consider(1, T, w, ctx32, ctx16, False, alpha, best)
         scan(T, w, ctx32, ctx16, False, alpha, P, norm[0], geo, shape, cstart, snode, srows,
-             np.zeros(0, np.int64), 0, n, best)  # fmt: skip
+             np.zeros(0, np.int64), np.zeros((0, 2), F32), 0, n, best)  # fmt: skip
         assert (int(best[0]), int(best[1])) == brute_force(T, w, ctx32, ctx16, False, alpha, n)[:2]
     assert int(best[0]) == 3
 

@@ -21,7 +21,8 @@ search reads only the grid cells within the bar of the input, each a contiguous 
 cold, as they are after an agent update). A grid cell's box bounds its rows' first two
 coordinates, so ``alpha_0`` times the box's distance to ``P_2 x`` bounds every member at once. A node
 that moves or is new leaves the snapshot (its slot is marked -1) and joins the **dirty** list,
-read first (it holds the latest BMUs, near the next input) with its projection computed afresh;
+with its projection as it is now (recomputed whenever it moves again), which a search reads
+first (it holds the latest BMUs and their neighbours, near the next input);
 once :data:`DIRTY_MAX` nodes are dirty, the snapshot is rebuilt from its live rows and the dirty
 nodes' (a counting sort, O(n k)). A node whose projection is not finite (float32 overflows past
 1.8e19 a component; the map admits values up to 1e38) is kept in an extra cell that every
@@ -143,8 +144,8 @@ def _edge_gap(y, i, G, origin, width):
 
 
 @numba.njit(cache=True)
-def scan(T, w, ctx32, ctx16, half, alpha, P, maxnorm, geo, shape, cstart, snode, srows, dirty, n_dirty, n,
-         best):
+def scan(T, w, ctx32, ctx16, half, alpha, P, maxnorm, geo, shape, cstart, snode, srows, dirty, drows,
+         n_dirty, n, best):
     """Every node against the running top two ``best`` (see above): the dirty nodes, then the grid
     cells whose box lies within the bar, then the extra cell; in each, every node not certainly
     farther than the second best is measured. The second best only falls, and the bar with it."""
@@ -154,14 +155,9 @@ def scan(T, w, ctx32, ctx16, half, alpha, P, maxnorm, geo, shape, cstart, snode,
             for j in range(n):
                 _consider(j, T, w, ctx32, ctx16, half, alpha, best)
             return
-    k, d = P.shape
     bar = limit(best[3], alpha[0], xnorm, maxnorm)
-    row = np.empty((1, k), np.float32)
-    one, norm = np.empty(1, np.int64), np.zeros(1)
-    for m in range(n_dirty):  # their projections afresh, not from the snapshot
-        one[0] = dirty[m]
-        project_rows(one, w, P, row, norm)
-        a = _squared(y, row, 0)
+    for m in range(n_dirty):  # their projections as they are now, not the snapshot's
+        a = _squared(y, drows, m)
         if a > bar and a < math.inf:
             continue
         d2 = best[3]
@@ -221,24 +217,27 @@ def sort_rows(nodes, rows, geo, shape, cstart, snode, srows, spos):
 
 
 @numba.njit(cache=True)
-def mark_dirty(js, w, maxnorm, snode, spos, is_dirty, dirty, n_dirty):
-    """Nodes ``js`` changed: out of the snapshot, into the dirty list, ``maxnorm`` raised to
-    cover their ``||w_j||``; returns the list's new length."""
-    d = w.shape[1]
+def mark_dirty(js, w, P, maxnorm, snode, spos, is_dirty, dirty, drows, n_dirty):
+    """Nodes ``js`` changed: out of the snapshot, into the dirty list with their projections
+    (``drows``, as :func:`project_rows` computes them), ``maxnorm`` raised to cover their
+    ``||w_j||``; returns the list's new length."""
+    one = np.empty(1, np.int64)
     for j in js:
-        s = 0.0
-        for i in range(d):
-            s += np.float64(w[j, i]) * np.float64(w[j, i])
-        if math.sqrt(s) > maxnorm[0]:
-            maxnorm[0] = math.sqrt(s)
+        m = n_dirty
         if is_dirty[j]:
-            continue
-        if spos[j] >= 0:
-            snode[spos[j]] = -1
-            spos[j] = -1
-        is_dirty[j] = 1
-        dirty[n_dirty] = j
-        n_dirty += 1
+            for i in range(n_dirty):  # (a short list: DIRTY_MAX at most)
+                if dirty[i] == j:
+                    m = i
+                    break
+        else:
+            if spos[j] >= 0:
+                snode[spos[j]] = -1
+                spos[j] = -1
+            is_dirty[j] = 1
+            dirty[m] = j
+            n_dirty += 1
+        one[0] = j
+        project_rows(one, w, P, drows[m : m + 1], maxnorm)
     return n_dirty
 
 
@@ -290,7 +289,7 @@ class Projection:
         self.srows = np.zeros((0, 0), np.float32)
         self.spos = np.zeros(0, np.int32)
         self.is_dirty = np.zeros(0, np.uint8)
-        self.dirty = np.zeros(0, np.int64)
+        self.dirty, self.drows = np.zeros(0, np.int64), np.zeros((0, 0), np.float32)
         self.n_dirty, self.n = 0, 0
         self._capacity = node_capacity
 
@@ -300,7 +299,7 @@ class Projection:
 
     def _arrays(self) -> tuple[np.ndarray, ...]:
         return (self.P, self.maxnorm, self.cstart, self.snode, self.srows, self.spos, self.is_dirty,
-                self.dirty)  # fmt: skip
+                self.dirty, self.drows)  # fmt: skip
 
     @property
     def nbytes(self) -> int:
@@ -312,8 +311,8 @@ class Projection:
         if not self.active:
             return 0
         k = self.srows.shape[1]
-        return (self.P.nbytes + self.maxnorm.nbytes + self.cstart.nbytes + self.dirty.nbytes
-                + n * (4 * k + 4 + 4 + 1) + self.geo.nbytes + self.shape.nbytes)  # fmt: skip
+        fixed = self.P.nbytes + self.maxnorm.nbytes + self.cstart.nbytes + self.geo.nbytes + self.shape.nbytes
+        return fixed + self.dirty.nbytes + self.drows.nbytes + n * (4 * k + 4 + 4 + 1)
 
     def grow_nodes(self, capacity: int) -> None:
         self._capacity = capacity
@@ -343,19 +342,18 @@ class Projection:
         self.snode, self.spos = np.full(cap, -1, np.int32), np.full(cap, -1, np.int32)
         self.srows, self.is_dirty = np.zeros((cap, k), np.float32), np.zeros(cap, np.uint8)
         self.dirty, self.n_dirty = np.zeros(DIRTY_MAX + 64, np.int64), 0
+        self.drows = np.zeros((DIRTY_MAX + 64, k), np.float32)
         self.cstart = np.zeros(int(self.shape.prod()) + 2, np.int64)
         sort_rows(np.arange(n), rows, self.geo, self.shape, self.cstart, self.snode, self.srows, self.spos)
 
     def rebuild(self, w: np.ndarray) -> None:
-        """The snapshot again, from its live rows and the dirty nodes' projections afresh."""
-        n, k = self.n, self.srows.shape[1]
+        """The snapshot again, from its live rows and the dirty nodes' rows."""
+        n = self.n
         used = int(self.cstart[-1])
         live = np.flatnonzero(self.snode[:used] >= 0)
         dirty = self.dirty[: self.n_dirty].copy()
-        fresh = np.zeros((len(dirty), k), np.float32)
-        project_rows(dirty, w, self.P, fresh, self.maxnorm)
         nodes = np.concatenate([self.snode[live].astype(np.int64), dirty])
-        rows = np.concatenate([self.srows[live], fresh])
+        rows = np.concatenate([self.srows[live], self.drows[: self.n_dirty]])
         if len(nodes) != n:
             raise RuntimeError(f"projection snapshot out of step: {len(nodes)} rows for {n} nodes")
         self.is_dirty[dirty] = 0
@@ -373,9 +371,10 @@ class Projection:
                 self.rebuild(w)
             if len(js) > len(self.dirty):
                 self.dirty = np.zeros(len(js) + DIRTY_MAX, np.int64)
+                self.drows = np.zeros((len(self.dirty), self.srows.shape[1]), np.float32)
         self.n = n
-        self.n_dirty = mark_dirty(js, w, self.maxnorm, self.snode, self.spos, self.is_dirty, self.dirty,
-                                  self.n_dirty)  # fmt: skip
+        self.n_dirty = mark_dirty(js, w, self.P, self.maxnorm, self.snode, self.spos, self.is_dirty,
+                                  self.dirty, self.drows, self.n_dirty)  # fmt: skip
         if self.n_dirty >= DIRTY_MAX:
             self.rebuild(w)
 
@@ -396,8 +395,8 @@ class Projection:
 
     def _forget(self, j: int) -> None:
         if self.is_dirty[j]:
-            m = int(np.flatnonzero(self.dirty[: self.n_dirty] == j)[0])
-            self.dirty[m] = self.dirty[self.n_dirty - 1]
+            m, last = int(np.flatnonzero(self.dirty[: self.n_dirty] == j)[0]), self.n_dirty - 1
+            self.dirty[m], self.drows[m] = self.dirty[last], self.drows[last]
             self.n_dirty -= 1
             self.is_dirty[j] = 0
         else:
@@ -407,7 +406,7 @@ class Projection:
     def search_args(self) -> tuple:
         """What :func:`scan` takes after the node tables and alpha."""
         return (self.P, self.maxnorm[0], self.geo, self.shape, self.cstart, self.snode, self.srows,
-                self.dirty, self.n_dirty)  # fmt: skip
+                self.dirty, self.drows, self.n_dirty)  # fmt: skip
 
     def check(self, w: np.ndarray, n: int) -> bool:
         """Every node is once in the snapshot (its row what :func:`project_rows` computes from
@@ -434,4 +433,6 @@ class Projection:
         dirty = self.dirty[: self.n_dirty]
         seen[dirty[dirty < n]] += 1
         flags_ok = np.array_equal(np.flatnonzero(self.is_dirty[:n]), np.sort(dirty))
+        if not (flags_ok and (dirty < n).all() and np.array_equal(self.drows[: self.n_dirty], want[dirty])):
+            return False
         return bool((seen == 1).all() and flags_ok and norm[0] <= self.maxnorm[0])

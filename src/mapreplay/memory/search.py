@@ -8,14 +8,15 @@ member ``j``. By the triangle inequality, per block,
 
     dist_j >= lb_c = sum_k alpha_k max(0, ||T_k - m_{c,k}|| - r_{c,k})   for every j in c,
 
-so the search measures the cell whose position centre is nearest the input first, then every
-cell whose bound does not exceed the current second-best distance, and skips the others whole: a
-skipped node's distance is strictly larger than the second best, so it is neither of the two
-best, ties included (ties go to the lower index, as brute force's; the order nodes are measured
-in changes neither). Inside a cell a node's distance is summed block by block
-and abandoned once the partial sum exceeds the second best (each block adds a non-negative term,
-so a partial sum never exceeds the whole). Distances are computed in float64 from the stored
-float32 (or float16) values; bounds are widened by a relative 1e-9, far above float64's error.
+so the search measures first the cell of lowest bound (of those with the same bound, the one
+whose position centre is nearest the input), then every cell whose bound does not exceed the
+current second-best distance, and skips the others whole: a skipped node's distance is strictly
+larger than the second best, so it is neither of the two best, ties included (ties go to the
+lower index, as brute force's; the order nodes are measured in changes neither). Inside a cell a
+node's distance is summed block by block and abandoned once the partial sum exceeds the second
+best (each block adds a non-negative term, so a partial sum never exceeds the whole). Distances
+are computed in float64 from the stored float32 (or float16) values; bounds are widened by a
+relative 1e-9, far above float64's error.
 
 Why it stays exact while nodes move: every node that moves (the BMU and its neighbours, each
 update) has its block distances to its cell's centre measured again and the cell's radii raised
@@ -74,15 +75,16 @@ def _cell_bound(T, centres, radii, alpha, c, first_block):
 def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_cells, grid, n):
     """See the module docstring. Returns (b, s, dist_b, the cell whose position centre is nearest
     the input: a new node for it joins that cell, how many cells stayed open after the first).
-    Every cell's position bound (d operations a cell); the nearest centre's cell is measured
-    (on HalfCheetah's states many cells' bounds are 0, and the lowest-indexed of them, taken
-    before, left a second best 3.7 times the final one: the pass then measured 506 nodes a
-    search instead of 72); then the
+    Every cell's position bound (d operations a cell); the cell of lowest bound is measured, of
+    equal bounds the one whose centre is nearest (on HalfCheetah's states many cells' bounds are
+    0, and the lowest-indexed of them, taken before, left a second best 3.7 times the final one:
+    the pass then measured 506 nodes a search instead of 72); then the
     cells whose bound does not exceed the second best, in order of bound, until one exceeds it
     (it only falls), each measured unless its context blocks' bound added exceeds it too."""
     K1, d = T.shape
     lb0 = np.empty(n_cells)
     nearest, nearest_e = 0, math.inf
+    first, first_lb, first_e = 0, math.inf, math.inf
     for c in range(n_cells):
         s = 0.0
         for i in range(d):
@@ -92,8 +94,9 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_c
         if e < nearest_e:  # the cell whose position centre is nearest: where a new node goes
             nearest, nearest_e = c, e
         lb0[c] = alpha[0] * (e - radii[c, 0]) * (1.0 - _WIDEN) if e > radii[c, 0] else 0.0
+        if lb0[c] < first_lb or (lb0[c] == first_lb and e < first_e):
+            first, first_lb, first_e = c, lb0[c], e  # the lowest bound, then the nearest centre
     best = np.array([-1.0, -1.0, math.inf, math.inf])
-    first = nearest  # its members make the second best small (any order is exact)
     _visit(first, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
     # then the cells whose bound does not exceed that second best, in order (few: sort only them)
     todo = np.empty(n_cells, np.int64)
@@ -103,9 +106,9 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_c
             todo[m] = c
             m += 1
     if m > n_cells // OPEN_SHARE and grid[0].shape[0]:  # the cells prune little: projections instead
-        P, maxnorm, geo, shape, cstart, snode, srows, dirty, n_dirty = grid
-        scan(T, w, ctx32, ctx16, half, alpha, P, maxnorm, geo, shape, cstart, snode, srows, dirty, n_dirty, n,
-             best)  # fmt: skip
+        P, maxnorm, geo, shape, cstart, snode, srows, dirty, drows, n_dirty = grid
+        scan(T, w, ctx32, ctx16, half, alpha, P, maxnorm, geo, shape, cstart, snode, srows, dirty, drows,
+             n_dirty, n, best)  # fmt: skip
         return int(best[0]), int(best[1]), best[2], nearest, m
     for c in todo[:m][np.argsort(lb0[todo[:m]])]:
         if lb0[c] > best[3]:
