@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from mapreplay import GWRReplay
 from mapreplay.memory.distance import _consider, brute_force
@@ -278,3 +280,25 @@ def test_fallback_is_exact_where_float32_projections_overflow():
     assert np.abs(fast.cells.proj.srows[: len(fast)]).max() > 2e19
     assert len(fast) == len(slow) > 300
     np.testing.assert_array_equal(fast.positions[: len(fast)], slow.positions[: len(slow)])
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), remove=st.booleans(), eps_b=st.sampled_from([0.1, 0.6]))
+def test_invariants_every_node_once_in_the_snapshot_or_dirty(seed, remove, eps_b):
+    """Under random streams (nodes moving a little or a lot, some removed): every node is once
+    in the snapshot, in the grid cell of its row, or in the dirty list, every row is P w_j, and
+    the search is brute force's."""
+    kw = {"remove_isolated_nodes": True, "max_edge_age": 1} if remove else {}
+    mem = GWRReplay(D, 1, seed=seed, activation_threshold=0.5, eps_b=eps_b, **kw)
+    stream = _stream(seed)
+    for t in range(0, len(stream) - 1, 600):
+        _feed([mem], stream[t : t + 601])
+        pr = mem.cells.proj
+        assert not pr.active or pr.check(mem.positions, len(mem))
+    assert pr.active
+    nodes, n = mem._nodes(), len(mem)
+    rng = np.random.default_rng(seed)
+    for j in rng.integers(0, n, 10):
+        x = mem.positions[j] + rng.normal(scale=0.05, size=D)
+        T = np.concatenate([x[None], rng.normal(scale=0.3, size=(mem.K, D))]).astype(F32).astype(np.float64)
+        assert mem.cells.search(T, nodes, mem.alpha)[:3] == brute_force(T, *nodes, mem.alpha, n)
