@@ -50,7 +50,7 @@ from mapreplay.memory.params import (  # noqa: F401  (re-exported: older imports
     Variant,
     check_params,
 )
-from mapreplay.memory.samplers import Sampler, make_sampler
+from mapreplay.memory.samplers import Sampler, gather_batch, make_sampler
 from mapreplay.memory.search import CellIndex
 
 # float16 holds +-65504; a context is a convex combination of inputs (and of the first two
@@ -209,15 +209,8 @@ class GWRReplay:
             )
         T = self.temporal
         src, slot = self.sampler.draw_edges(self.rng, T, batch_size)  # s, and the edge s -> s'
-        dst = T.nbr[slot]
-        w = self.nodes.w
-        return Batch(
-            w[src],
-            T.data["action"][slot],
-            w[dst],
-            T.data["reward"][slot][:, None],
-            self.nodes.done[dst][:, None],
-        )
+        return Batch(*gather_batch(src, slot, T.nbr, self.nodes.w, T.data["action"], T.data["reward"],
+                                   self.nodes.done))  # fmt: skip
 
     def __len__(self) -> int:
         return self.n

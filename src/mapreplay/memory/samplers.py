@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+import numba
 import numpy as np
 
 from mapreplay.memory.base import grown
@@ -84,18 +85,15 @@ class Sampler:
 
     def draw_edges(self, rng: np.random.Generator, T: SlabGraph, size: int) -> tuple[np.ndarray, np.ndarray]:
         """``size`` transitions of the temporal edges ``T``: their sources (:meth:`draw`) and
-        the slots in ``T`` of their edges ``s -> s'``."""
+        the slots in ``T`` of their edges ``s -> s'``: successor j of s with probability
+        ``T^C[s,j] / sum_i T^C[s,i]``, one integer below that sum drawn for each (none when
+        every source has one edge)."""
         src = self.draw(rng, size)
-        starts, degs = T.start[src], T.deg[src]
-        width = int(degs.max())
+        count = T.data["count"]
+        totals, width = _slab_totals(src, T.start, T.deg, count)
         if width == 1:
-            return src, starts
-        # successor j of s with probability T^C[s,j] / sum_i T^C[s,i]
-        offs = np.arange(width)
-        idx = np.minimum(starts[:, None] + offs, T.used - 1)
-        counts = np.where(offs < degs[:, None], T.data["count"][idx], 0).cumsum(axis=1)
-        u = rng.integers(0, counts[:, -1])
-        return src, starts + (counts <= u[:, None]).sum(axis=1)
+            return src, T.start[src]
+        return src, _successors(src, T.start, T.deg, count, rng.integers(0, totals))
 
     # -- size and file ----------------------------------------------------------------------------
 
@@ -208,3 +206,55 @@ SAMPLERS: dict[str, type[Sampler]] = {s.mode: s for s in (UniformNode, EdgeCount
 def make_sampler(mode: str, node_capacity: int) -> Sampler:
     """The sampler of ``sampling`` mode ``mode`` (resolved: ``uniform-node`` or ``edge-count``)."""
     return SAMPLERS[mode](node_capacity)
+
+
+# -- compiled: each a few numpy calls fewer per batch, which after an agent update (cold caches)
+# -- cost more than the arithmetic
+
+
+@numba.njit(cache=True)
+def _slab_totals(src, start, deg, count):
+    """Each source's ``sum_i T^C[s,i]`` over its slab, and the largest out-degree among them."""
+    totals = np.empty(len(src), np.int64)
+    width = 0
+    for b in range(len(src)):
+        s = src[b]
+        t = 0
+        for i in range(start[s], start[s] + deg[s]):
+            t += count[i]
+        totals[b] = t
+        width = max(width, deg[s])
+    return totals, width
+
+
+@numba.njit(cache=True)
+def _successors(src, start, deg, count, u):
+    """The slot of each source's edge whose running sum of ``T^C`` first exceeds ``u``."""
+    slots = np.empty(len(src), np.int64)
+    for b in range(len(src)):
+        s = src[b]
+        acc, slot = 0, start[s]
+        for i in range(start[s], start[s] + deg[s]):
+            acc += count[i]
+            if acc > u[b]:
+                slot = i
+                break
+        slots[b] = slot
+    return slots
+
+
+@numba.njit(cache=True)
+def gather_batch(src, slots, nbr, w, action, reward, done):
+    """``(w_s, T^A[s,s'], w_s', T^R[s,s'], d_s')`` for each drawn edge, as new float32 arrays."""
+    B, d, A = len(src), w.shape[1], action.shape[1]
+    s, a, s2 = np.empty((B, d), np.float32), np.empty((B, A), np.float32), np.empty((B, d), np.float32)
+    r, dn = np.empty((B, 1), np.float32), np.empty((B, 1), np.float32)
+    for b in range(B):
+        i, slot = src[b], slots[b]
+        j = nbr[slot]
+        s[b] = w[i]
+        s2[b] = w[j]
+        a[b] = action[slot]
+        r[b, 0] = reward[slot]
+        dn[b, 0] = done[j]
+    return s, a, s2, r, dn
