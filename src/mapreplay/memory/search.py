@@ -46,9 +46,10 @@ _WIDEN = 1e-9  # relative widening of radii and narrowing of bounds (float64 err
 # the projection pass instead of the cells once more than 1/64 of the cells stay open: on
 # HalfCheetah's 62k-node map (a_T .55) the pass is cheaper whenever the cells open more than a
 # percent or two (1/16: 342 us a search, 1/32: 190, 1/64: 168, always: 184); on maps the cells
-# prune well few cells open and the pass is never taken
+# prune well few cells open and the pass is never taken (measured with the linear pass, before
+# the grid of projection.py, which is cheaper still: not re-tuned since)
 OPEN_SHARE = 64
-# ...but the projections (36 bytes a node) are only made once more than 1/16 stay open: on the
+# ...but the projections (41 bytes a node) are only made once more than 1/16 stay open: on the
 # benchmark's random walk a few searches open more than 1/64, and the pass would cost bytes there
 # for nothing
 PROJECT_SHARE = 16
