@@ -199,6 +199,48 @@ def test_matched_capacity_is_read_from_the_matching_runs(tmp_path: Path) -> None
                              "capacity": 50}  # fmt: skip
 
 
+def test_given_capacities_size_each_seed_and_label_the_setting(tmp_path: Path) -> None:
+    data = {"seeds": [0, 2], "base": {"env": "InvertedPendulum-v5", "max_timesteps": 100},
+            "settings": [{"name": "fifo_nodes", "capacity_per_seed": [40, 61],
+                          "capacity_label": "a_T = 0.92"},
+                         {"name": "res", "memory": "reservoir", "capacity_per_seed": [7, 9]}]}  # fmt: skip
+    s = sw.build_sweep(data, tmp_path)
+    assert [(t.id, t.config["memory"], t.config["capacity"]) for t in s.trials] == [
+        ("fifo_nodes/InvertedPendulum-v5__fifo__0", "fifo", 40),
+        ("fifo_nodes/InvertedPendulum-v5__fifo__2", "fifo", 61),
+        ("res/InvertedPendulum-v5__reservoir__0", "reservoir", 7),
+        ("res/InvertedPendulum-v5__reservoir__2", "reservoir", 9),
+    ]
+    assert [len(p) for p in s.phases()] == [4]  # nothing to wait for
+    assert sw.trial_meta(s, s.trials[1])["match"] == {
+        "label": "a_T = 0.92", "per_seed": True, "capacity": 61, "given": True}  # fmt: skip
+    assert sw.trial_meta(s, s.trials[3])["match"]["label"] == "res"  # no label: the setting's name
+    report = sw.run_sweep(s, sw.LocalBackend(1), runner=FAKE, log=lambda _: None)
+    assert report.ok and len(report.ran) == 4
+    run = load_run(s.results / "fifo_nodes" / "InvertedPendulum-v5__fifo__2")
+    assert run.config["capacity"] == 61 and run.setting.label == "FIFO ≡ a_T = 0.92"
+
+
+@pytest.mark.parametrize(
+    "setting, message",
+    [
+        ({"capacity_per_seed": [40]}, r"one positive integer for each of the seeds \[0, 1\]"),
+        ({"capacity_per_seed": [40, 0]}, "one positive integer"),
+        ({"capacity_per_seed": [40, True]}, "one positive integer"),
+        ({"capacity_per_seed": "40"}, "one positive integer"),
+        ({"capacity_per_seed": [4, 5], "capacity": 9}, "not both"),
+        ({"capacity_per_seed": [4, 5], "memory": "gwr"}, "for memory = 'fifo' or 'reservoir'"),
+        ({"capacity_per_seed": [4, 5], "env": ["A-v5", "B-v5"]}, "names 2"),
+        ({"capacity_label": "x"}, "beside capacity_per_seed"),
+        ({"capacity_per_seed": [4, 5], "capacity_label": ""}, "non-empty string"),
+    ],
+)
+def test_bad_given_capacities_are_refused(tmp_path: Path, setting: dict[str, Any], message: str) -> None:
+    data = {"seeds": 2, "base": {"env": "InvertedPendulum-v5"}, "settings": [{"name": "b", **setting}]}
+    with pytest.raises(sw.SweepError, match=message):
+        sw.build_sweep(data, tmp_path)
+
+
 def test_local_sweep_runs_phases_and_skips_finished_trials(tmp_path: Path) -> None:
     s = sw.build_sweep(grid(), tmp_path)
     report = sw.run_sweep(s, sw.LocalBackend(1), runner=FAKE, log=lambda _: None)

@@ -38,6 +38,11 @@ default, or "reservoir") gives each seed the largest capacity whose full buffer 
 bytes than the final ``memory_bytes`` of the same seed's run of ``<setting>``
 (:meth:`mapreplay.memory.FIFOReplay.rows_for_bytes`, exact for the buffer's layout).
 
+Given capacities: ``capacity_per_seed = [c0, c1, ...]`` (one per seed of the setting, in order; one
+environment) with ``capacity_label = "a_T = 0.92"`` sizes a FIFO or reservoir from sizes written
+down, for runs that are no longer on disk; ``plot`` labels it ``FIFO ≡ a_T = 0.92`` as a matched
+one. The setting runs in the first phase.
+
 Ray: one CPU and one torch thread per trial. Locally ``ray.init(num_cpus=N)`` starts a Ray of its
 own, with a short temp dir of its own (``/tmp/mr-ray-<hash>``: Ray's sockets live there and their
 paths may not exceed 107 characters), so a sweep never joins or disturbs another Ray on the
@@ -182,6 +187,9 @@ def trial_meta(sweep: Sweep, t: Trial) -> dict[str, Any]:
         }
         if t.match.bytes:
             meta["match"]["bytes"] = t.matched_bytes
+    elif t.given_label is not None:  # capacity_per_seed: one setting, whatever each seed's capacity
+        meta["match"] = {"label": t.given_label, "per_seed": True, "capacity": t.config["capacity"],
+                         "given": True}  # fmt: skip
     return meta
 
 

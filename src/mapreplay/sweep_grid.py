@@ -17,6 +17,8 @@ DEFAULT_STORAGE = "sweeps"
 MATCH_PREFIX = "match:"
 MATCH_BYTES_PREFIX = "match-bytes:"
 PER_SEED = "per-seed"
+CAPACITY_PER_SEED = "capacity_per_seed"
+CAPACITY_LABEL = "capacity_label"
 # settings the sweep decides: where each run goes, how it runs
 SWEEP_OWNED = ("seed", "runs_dir", "run_name")
 _NAME = re.compile(r"^[A-Za-z0-9._-]+$")
@@ -55,6 +57,7 @@ class Trial:
     run_dir: Path
     match: Match | None = None
     matched_bytes: int | None = None  # a byte-matched trial's budget, once resolved
+    given_label: str | None = None  # capacity_per_seed: what the given capacities match
 
     @property
     def id(self) -> str:
@@ -98,6 +101,23 @@ def _seeds(value: Any, where: str) -> list[int]:
             raise SweepError(f"{where}: seeds {value} repeat a seed")
         return list(value)
     raise SweepError(f"{where}: seeds must be a count or a list of integers; got {value!r}")
+
+
+def _given_capacities(s: dict[str, Any], seeds: list[int], where: str) -> dict[int, int] | None:
+    """``capacity_per_seed = [c0, c1, ...]``: one buffer capacity for each of the setting's seeds,
+    in their order (popped from the setting). For buffers sized from runs that are no longer on
+    disk (their final sizes written down, e.g. from a committed ``runs.csv``); ``match:`` reads
+    them from the runs themselves."""
+    if CAPACITY_PER_SEED not in s:
+        return None
+    value = s.pop(CAPACITY_PER_SEED)
+    if "capacity" in s:
+        raise SweepError(f"{where}: give capacity or capacity_per_seed, not both")
+    if (not isinstance(value, list) or len(value) != len(seeds)
+            or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 1 for c in value)):
+        raise SweepError(f"{where}: capacity_per_seed must list one positive integer for each of the "
+                         f"seeds {seeds}; got {value!r}")  # fmt: skip
+    return dict(zip(seeds, value, strict=True))
 
 
 def _parse_match(value: Any, where: str) -> Match | None:
@@ -183,8 +203,18 @@ def build_sweep(
         if not isinstance(sname, str) or not _NAME.match(sname):
             raise SweepError(f"{where}: {what}: needs a name of letters, digits, . _ -")
         s_seeds = _seeds(s.pop("seeds"), f"{where}: {what}") if "seeds" in s else seeds
+        given = _given_capacities(s, s_seeds, f"{where}: {what}")
+        given_label = s.pop(CAPACITY_LABEL, None)
+        if given_label is not None and (given is None or not isinstance(given_label, str) or not given_label):
+            raise SweepError(f"{where}: {what}: {CAPACITY_LABEL} names what capacity_per_seed matches "
+                             f"(a non-empty string, beside capacity_per_seed); got {given_label!r}")
         check_keys(s, what, set())
         merged = {**base, **s}
+        if given is not None:
+            merged.setdefault("memory", "fifo")
+            if merged["memory"] not in MATCHED_MEMORIES[True]:
+                raise SweepError(f"{where}: {what}: capacity_per_seed is for memory = 'fifo' or "
+                                 f"'reservoir'; got {merged['memory']!r}")
         match = _parse_match(merged.get("capacity"), f"{where}: {what}")
         if match is not None:
             merged.setdefault("memory", "fifo")
@@ -203,10 +233,15 @@ def build_sweep(
         if bad_env:
             raise SweepError(f"{where}: {what}: env must be an environment id or a list of ids; "
                              f"got {envs!r}")
+        if given is not None and len(env_list) != 1:
+            raise SweepError(f"{where}: {what}: capacity_per_seed gives one capacity per seed of one "
+                             f"environment; env = {envs!r} names {len(env_list)}")
         for env in env_list:
             for seed in s_seeds:
                 cfg = {**fields, **merged, "env": env, "seed": seed, "progress": False,
                        "torch_threads": 1}  # fmt: skip
+                if given is not None:
+                    cfg["capacity"] = given[seed]
                 if cfg["sampling"] is None:  # what the run will record (TrainConfig resolves it)
                     cfg["sampling"] = default_sampling(cfg["variant"])
                 memory = cfg["memory"]
@@ -218,7 +253,8 @@ def build_sweep(
                 if run_dir in seen:
                     raise SweepError(f"{where}: {what}: {sname}/{run_name} appears twice")
                 seen.add(run_dir)
-                trials.append(Trial(sname, env, seed, cfg, run_dir, match))
+                label = (given_label or sname) if given is not None else None
+                trials.append(Trial(sname, env, seed, cfg, run_dir, match, given_label=label))
         names.append(sname)
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
