@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 import pandas as pd
@@ -299,6 +300,14 @@ def test_labels_of_close_points_alternate_above_and_below():
     plt.close(fig)
 
 
+def test_point_labels_are_short() -> None:
+    from mapreplay.plots import _point_label
+
+    assert _point_label("a_T = 0.96") == "a_T=0.96"
+    assert _point_label("a_T = 0.96, h_T = 1, authors' code") == "a_T=0.96 (authors')"
+    assert _point_label("FIFO ≡ a_T = 0.92") == "FIFO ≡ a_T=0.92"
+
+
 def test_figure_4_has_a_bytes_row():
     import pandas as pd
 
@@ -315,3 +324,99 @@ def test_figure_4_has_a_bytes_row():
     assert bottom.get_xlabel() == "final memory (MiB)"
     xs = sorted(x for line in bottom.get_lines() for x in line.get_xdata())
     assert xs[0] == 1.0 and xs[-1] == 3.0  # bytes in MiB
+
+
+# ---------------------------------------------------------------------------------------------
+# --archive: the tables of runs whose folders are gone
+
+
+def test_archived_runs_join_the_run_folders(out: Path, tmp_path: Path) -> None:
+    """The module's report is the archive; a new folder holds a new Reacher h_T run and a new
+    Reacher baseline, which replaces the archive's (the folders win); the archive's other settings
+    join every table."""
+    new = tmp_path / "new"
+    fifo_run(new / "baseline" / f"{RE}__fifo__0", env=RE, returns=[-8, -4, -2],
+             sizes=[0, 50, 100], wall_s=[0, 2, 4])  # fmt: skip
+    ht_run(new / "hT0.3" / f"{RE}__gwr__0", 0.3, env=RE, returns=[-9, -7, -3],
+           sizes=[2, 5, 10], wall_s=[0, 1, 2], bytes_per_item=100)  # fmt: skip
+    assert plots.main([str(new), "--out", str(tmp_path / "rep"), "--archive", str(out)]) == 0
+    runs = pd.read_csv(tmp_path / "rep" / "runs.csv")
+    assert list(zip(runs["env"], runs["setting"], runs["path"], strict=True)) == [
+        (IP, "baseline", f"archive:sweep/baseline/{IP}__fifo__0"),
+        (IP, "baseline", f"archive:sweep/baseline/{IP}__fifo__1"),
+        (IP, "a_T = 0.9", f"archive:sweep/aT0.9/{IP}__gwr__0"),
+        (IP, "a_T = 0.9", f"archive:runs/{IP}__gwr__1__20250101"),
+        (IP, "h_T = 0.5", f"archive:runs/{IP}__gwr__0__20250102"),
+        (IP, "FIFO ≡ a_T = 0.9", f"archive:sweep/fifo_match/{IP}__fifo__0"),
+        (RE, "baseline", f"baseline/{RE}__fifo__0"),  # the folder's, not the archive's
+        (RE, "a_T = 0.55", f"archive:sweep/aT0.55/{RE}__gwr__0"),
+        (RE, "a_T = 0.55", f"archive:sweep/aT0.55/{RE}__gwr__1"),
+        (RE, "h_T = 0.3", f"hT0.3/{RE}__gwr__0"),
+    ]
+    assert list(runs["complete"]) == [True] * 8 + [False, True]
+    summary = pd.read_csv(tmp_path / "rep" / "summary.csv").set_index(["env", "setting"])
+    # Reacher's ratios are to the new baseline: final 100 rows, 4 s
+    assert summary.loc[(RE, "h_T = 0.3"), "memory_pct_of_baseline"] == pytest.approx(10.0)
+    assert summary.loc[(RE, "a_T = 0.55"), "runtime_ratio"] == pytest.approx(6 / 4)  # (8 + 4) / 2
+    assert summary.loc[(IP, "a_T = 0.9"), "mean_return_mean"] == pytest.approx(15.0)
+    curves = pd.read_csv(tmp_path / "rep" / "curves.csv")
+    re_base = curves[(curves["env"] == RE) & (curves["setting"] == "baseline")]
+    assert list(re_base["return_mean"]) == [-8, -4, -2]  # the archive's Reacher baseline is dropped
+    ip_at = curves[(curves["env"] == IP) & (curves["setting"] == "a_T = 0.9")]
+    assert list(ip_at["return_mean"]) == [10, 15, 20]
+    for stem in ("fig2_activation", "fig3_habituation", "fig4_tradeoff"):
+        assert (tmp_path / "rep" / f"{stem}.png").stat().st_size > 1000
+    report = (tmp_path / "rep" / "report.md").read_text()
+    assert f"Of these, 8 runs come from the tables in `{out}`" in report
+
+
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (lambda a: (a / "curves.csv").unlink(), "no curves.csv there"),
+        (lambda a: (a / "runs.csv").write_text("env,setting\nA,b\n"), "runs.csv lacks the columns"),
+    ],
+)
+def test_a_bad_archive_is_refused_and_nothing_is_written(
+    out: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], damage: Any, message: str
+) -> None:
+    archive = tmp_path / "archive"
+    archive.mkdir()
+    for name in ("runs.csv", "curves.csv"):
+        (archive / name).write_bytes((out / name).read_bytes())
+    damage(archive)
+    new = tmp_path / "new"
+    fifo_run(new / "baseline" / f"{RE}__fifo__0", env=RE, returns=[-8, -4, -2],
+             sizes=[0, 50, 100], wall_s=[0, 2, 4])  # fmt: skip
+    assert plots.main([str(new), "--out", str(tmp_path / "rep"), "--archive", str(archive)]) == 1
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "rep").exists()
+
+
+def test_the_report_names_its_folder_relative_to_the_working_directory(
+    out: Path, results: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    assert f"From `{results}`: 9 runs" in (out / "report.md").read_text()  # tmp is not under cwd
+    monkeypatch.chdir(results.parent)
+    plots.make_report(results, results / "report_rel")
+    assert f"From `{results.name}`: 9 runs" in (results / "report_rel" / "report.md").read_text()
+
+
+def test_an_output_folder_above_the_results_leaves_out_no_run(results: Path, tmp_path: Path) -> None:
+    """plot docs/results/runs --out docs/results: the runs lie inside the output folder."""
+    top = tmp_path / "docs"
+    runs = top / "runs"
+    fifo_run(runs / "baseline" / f"{RE}__fifo__0", env=RE, returns=[-8, -4, -2],
+             sizes=[0, 50, 100], wall_s=[0, 2, 4])  # fmt: skip
+    plots.make_report(runs, top)
+    assert list(pd.read_csv(top / "runs.csv")["path"]) == [f"baseline/{RE}__fifo__0"]
+
+
+def test_a_run_folder_inside_an_output_folder_within_the_results_is_left_out(tmp_path: Path) -> None:
+    root = tmp_path / "res"
+    fifo_run(root / "baseline" / f"{RE}__fifo__0", env=RE, returns=[-8, -4, -2],
+             sizes=[0, 50, 100], wall_s=[0, 2, 4])  # fmt: skip
+    fifo_run(root / "plots" / "copy" / f"{RE}__fifo__1", env=RE, seed=1, returns=[-8, -4, -2],
+             sizes=[0, 50, 100], wall_s=[0, 2, 4])  # fmt: skip
+    plots.make_report(root)
+    assert list(pd.read_csv(root / "plots" / "runs.csv")["path"]) == [f"baseline/{RE}__fifo__0"]

@@ -14,6 +14,10 @@ runs), groups them by environment and setting (:func:`mapreplay.results.setting_
 - ``report.md``: mean total runtime per setting and its ratio to the baseline (Tables 2–4) and a
   table per environment: final memory (nodes and bytes, % of baseline), mean and final return,
   runtime ratio.
+- with ``--archive DIR`` (a folder holding a previous plot's ``runs.csv`` and ``curves.csv``): the
+  runs of those tables, for runs whose folders are no longer kept, in every table and figure but
+  Figure 5 and the diversity figure (which need the folders' own columns), for each environment and
+  setting that no run folder has (:func:`archived_tables`);
 - when runs logged them: ``fig5_forgetting`` and Table 5 from a task-switching environment's
   task columns (:mod:`mapreplay.plots_forgetting`), ``fig_batch_diversity`` from the
   ``batch_diversity`` column (:mod:`mapreplay.plots_diversity`).
@@ -124,10 +128,7 @@ def runs_table(runs: list[Run], root: Path) -> pd.DataFrame:
                 "path": str(r.path.relative_to(root)) if r.path != root else ".",
             }
         )
-    cols = ["env", "setting", "group", "value", "seed", "complete", "evaluations",
-            "final_timestep", "final_nodes", "final_bytes", "mean_return", "final_return",
-            "runtime_s", "path"]  # fmt: skip
-    df = pd.DataFrame(rows, columns=cols)
+    df = pd.DataFrame(rows, columns=RUNS_COLUMNS)
     return _sorted(df, extra=["seed"])
 
 
@@ -197,8 +198,7 @@ def curves_table(runs: list[Run], table: pd.DataFrame, root: Path) -> pd.DataFra
         rel = str(r.path.relative_to(root)) if r.path != root else "."
         m = m.assign(env=r.env, setting=label_of[rel], group=r.setting.group, value=r.setting.value)
         frames.append(m)
-    cols = ["env", "setting", "group", "value", "timestep", "n", "return_mean", "return_std",
-            "memory_mean", "memory_std"]  # fmt: skip
+    cols = CURVES_COLUMNS
     if not frames:
         return pd.DataFrame(columns=cols)
     all_rows = pd.concat(frames, ignore_index=True)
@@ -213,6 +213,46 @@ def curves_table(runs: list[Run], table: pd.DataFrame, root: Path) -> pd.DataFra
         memory_std=("memory_size", _std),
     ).reset_index()
     return _sorted(df[cols], extra=["timestep"])
+
+
+RUNS_COLUMNS = ["env", "setting", "group", "value", "seed", "complete", "evaluations",
+                "final_timestep", "final_nodes", "final_bytes", "mean_return", "final_return",
+                "runtime_s", "path"]  # fmt: skip
+CURVES_COLUMNS = ["env", "setting", "group", "value", "timestep", "n", "return_mean", "return_std",
+                  "memory_mean", "memory_std"]  # fmt: skip
+ARCHIVE_PREFIX = "archive:"  # the path column of a run that comes from the archive's tables
+
+
+def archived_tables(archive: str | Path, live: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The rows of a previous plot's ``runs.csv`` and ``curves.csv`` (in ``archive``) for every
+    environment and setting that no run of ``live`` (a :func:`runs_table`) has: runs whose folders
+    are gone but whose figures were kept. Their ``path`` gains the prefix ``archive:``. A missing
+    file or column is a ``ValueError`` that names it."""
+    archive = Path(archive)
+    tables = []
+    for name, cols in (("runs.csv", RUNS_COLUMNS), ("curves.csv", CURVES_COLUMNS)):
+        f = archive / name
+        try:
+            df = pd.read_csv(f)
+        except FileNotFoundError as exc:
+            raise ValueError(f"--archive {archive}: no {name} there (the archive holds a previous "
+                             "plot's runs.csv and curves.csv)") from exc
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+            raise ValueError(f"--archive {archive}: {name} is not a readable CSV ({exc})") from exc
+        missing = [c for c in cols if c not in df.columns]
+        if missing:
+            raise ValueError(f"--archive {archive}: {name} lacks the columns {missing}; expected "
+                             f"those `mapreplay plot` writes: {cols}")
+        tables.append(df[cols])
+    runs, curves = tables
+    have = set(zip(live["env"], live["setting"], strict=True))
+    keep = [(e, s) not in have for e, s in zip(runs["env"], runs["setting"], strict=True)]
+    runs = runs[keep].copy()
+    runs["complete"] = runs["complete"].astype(str).str.lower() == "true"
+    runs["path"] = ARCHIVE_PREFIX + runs["path"].astype(str)
+    kept = set(zip(runs["env"], runs["setting"], strict=True))
+    curves = curves[[(e, s) in kept for e, s in zip(curves["env"], curves["setting"], strict=True)]]
+    return runs.reset_index(drop=True), curves.reset_index(drop=True)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -300,7 +340,7 @@ def _tradeoff_figure(summary: pd.DataFrame) -> Any:
                 )  # fmt: skip
                 if group != BASELINE:
                     _label_points(ax, g[column].to_numpy() / scale, g["mean_return_mean"].to_numpy(),
-                                  [str(v).replace(" = ", "=") for v in g["setting"]])  # fmt: skip
+                                  [_point_label(v) for v in g["setting"]])  # fmt: skip
             ax.set_title(f"({next(letters)}) {env}", fontsize=10, loc="left")
             if scale == 1:  # 30k, not 30000: Reacher's five-digit ticks ran into each other
                 ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k"))
@@ -310,6 +350,12 @@ def _tradeoff_figure(summary: pd.DataFrame) -> Any:
             ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def _point_label(setting: Any) -> str:
+    """A setting's label beside its point: ``a_T=0.96``; the authors'-code variant as
+    ``a_T=0.96 (authors')`` (its full label ran across its neighbours' on InvertedPendulum)."""
+    return str(setting).replace(", h_T = 1, authors' code", " (authors')").replace(" = ", "=")
 
 
 def _label_points(ax: Any, xs: Any, ys: Any, labels: list[str]) -> None:
@@ -344,18 +390,23 @@ def _warn(msg: str) -> None:
 
 
 def make_report(results_dir: str | Path, out: str | Path | None = None,
-                warn: Callable[[str], None] = _warn) -> list[Path]:
+                warn: Callable[[str], None] = _warn, archive: str | Path | None = None) -> list[Path]:
     """Read every run folder under ``results_dir``; write the figures, CSVs and ``report.md`` to
     ``out`` (default ``results_dir/plots``). Returns the files written. A run folder that cannot
     be read (a damaged ``config.json``, a truncated ``metrics.csv``) is left out, with a
     ``warn`` line naming it and the file (and a line in ``report.md``); one whose ``state.json``
-    says finished but whose metrics stop early is counted as unfinished, with a warning too."""
+    says finished but whose metrics stop early is counted as unfinished, with a warning too.
+    ``archive``: a folder of a previous plot's tables, whose runs join these (:func:`archived_tables`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     root = Path(results_dir).resolve()
     out_dir = Path(out).resolve() if out is not None else root / "plots"
-    dirs = [d for d in find_run_dirs(root) if out_dir not in (d, *d.parents)]
+    # run folders inside the output folder are left out, when that folder lies within the results
+    # (RESULTS_DIR/plots holds none, but a copy there must not count twice); an output folder
+    # above the results (plot docs/results/runs --out docs/results) leaves out nothing
+    inside = root in out_dir.parents
+    dirs = [d for d in find_run_dirs(root) if not (inside and out_dir in (d, *d.parents))]
     if not dirs:
         raise FileNotFoundError(f"no run folders (config.json + metrics.csv) under {root}")
     runs, skipped = [], []
@@ -373,11 +424,16 @@ def make_report(results_dir: str | Path, out: str | Path | None = None,
         runs.append(run)
     if not runs:
         raise FileNotFoundError(f"no readable run folders under {root} ({len(skipped)} left out)")
-    out_dir.mkdir(parents=True, exist_ok=True)
-
     table = runs_table(runs, root)
-    summary = summary_table(table)
     curves = curves_table(runs, table, root)
+    archived = pd.DataFrame(columns=RUNS_COLUMNS)
+    if archive is not None:  # read before anything is written: a bad archive changes nothing
+        archived, old_curves = archived_tables(archive, table)
+        if len(archived):
+            table = _sorted(pd.concat([table, archived], ignore_index=True), extra=["seed"])
+            curves = _sorted(pd.concat([curves, old_curves], ignore_index=True), extra=["timestep"])
+    summary = summary_table(table)
+    out_dir.mkdir(parents=True, exist_ok=True)
     table.to_csv(out_dir / "runs.csv", index=False)
     summary.to_csv(out_dir / "summary.csv", index=False)
     curves.to_csv(out_dir / "curves.csv", index=False)
@@ -400,7 +456,8 @@ def make_report(results_dir: str | Path, out: str | Path | None = None,
     figures += task_figures + diversity_figures
     written += task_files + diversity_files + figures
 
-    text = report_markdown(summary, table, root, figures, skipped)
+    text = report_markdown(summary, table, root, figures, skipped,
+                           archive=(Path(archive), len(archived)) if archive is not None else None)
     (out_dir / "report.md").write_text(text + ("\n" + forgetting_md if forgetting_md else ""))
     written.append("report.md")
     return [out_dir / w for w in written]

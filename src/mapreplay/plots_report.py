@@ -53,14 +53,23 @@ def md_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
+def _shown(path: Path) -> Path:
+    """A folder as the report names it: relative to the working directory when inside it (a
+    committed report does not carry the machine's absolute paths)."""
+    try:
+        return path.relative_to(Path.cwd())
+    except ValueError:
+        return path
+
+
 def report_markdown(summary: pd.DataFrame, runs: pd.DataFrame, root: Path, figures: list[str],
-                    skipped: Sequence[str] = ()) -> str:
+                    skipped: Sequence[str] = (), archive: tuple[Path, int] | None = None) -> str:
     n_inc = int((~runs["complete"].astype(bool)).sum()) if len(runs) else 0
     n_env = summary["env"].nunique() if len(summary) else 0
     parts = [
         "# Results",
         "",
-        f"From `{root}`: {_count(len(runs), 'run')}, {_count(n_env, 'environment')}, "
+        f"From `{_shown(root)}`: {_count(len(runs), 'run')}, {_count(n_env, 'environment')}, "
         f"{_count(len(summary), 'setting')}"
         + (
             f"; **{n_inc} unfinished run{'s' if n_inc > 1 else ''}**, counted with what they logged so far."
@@ -71,6 +80,11 @@ def report_markdown(summary: pd.DataFrame, runs: pd.DataFrame, root: Path, figur
         "a FIFO, at the last evaluation; mean return is over all evaluations of a run.",
         "",
     ]
+    if archive is not None:
+        where, n = archive
+        parts += [f"Of these, {_count(n, 'run')} come from the tables in `{where}` (`--archive`: "
+                  "runs whose folders are not kept; their `path` starts with `archive:`), for the "
+                  "environments and settings no run folder has.", ""]  # fmt: skip
     if skipped:
         parts += [f"**Left out, unreadable ({len(skipped)}):** " + "; ".join(skipped), ""]
     parts += [f"![{f}]({f})" for f in figures if f.endswith(".png")]

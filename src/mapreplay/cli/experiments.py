@@ -104,13 +104,16 @@ class Plot:
     """A sweep's results folder, or any folder of runs."""
     out: Path | None = None
     """Where to write (default RESULTS_DIR/plots)."""
+    archive: Path | None = None
+    """A folder with a previous plot's runs.csv and curves.csv: their runs join the run folders',
+    for each environment and setting no run folder has (runs whose folders are not kept)."""
 
     def run(self, given: Mapping[str, str], rest: Sequence[str]) -> int:
         from mapreplay.plots import make_report
 
         try:
-            files = make_report(self.results_dir, self.out)
-        except FileNotFoundError as exc:
+            files = make_report(self.results_dir, self.out, archive=self.archive)
+        except (FileNotFoundError, ValueError) as exc:
             print(f"mapreplay plot: {exc}", file=sys.stderr)
             return 1
         print(f"wrote {len(files)} files to {files[0].parent}")
