@@ -17,6 +17,7 @@ def test_defaults_are_the_papers():
     # Table 1, DDPG
     assert (c.batch_size, c.discount, c.tau, c.actor_lr, c.critic_lr) == (64, 0.99, 0.005, 4e-4, 1e-3)
     assert (c.critic_weight_decay, c.expl_noise, c.capacity) == (1e-2, 0.1, 1_000_000)
+    assert c.flush_denormals is True  # rounding below 1.2e-38 only; run_config: False for old runs
     # Table 1, GWR-R
     assert c.gwr_kwargs() == {
         "activation_threshold": 0.95, "habituation_threshold": 0.8, "tau_b": 0.3, "tau_n": 0.1,

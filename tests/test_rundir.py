@@ -42,8 +42,16 @@ def test_the_gwr_keywords_change_no_result_but_gwr_runs(memory):
         assert changes_results(key, {"memory": "gwr"}), key
     for key in ("seed", "batch_size", "capacity", "env", "switch_at"):
         assert changes_results(key, {"memory": memory}), key
-    for key in ("runs_dir", "run_name", "progress", "checkpoint_every", "torch_threads", "tensorboard"):
+    for key in ("runs_dir", "run_name", "progress", "checkpoint_every", "torch_threads", "tensorboard",
+                "flush_denormals"):  # fmt: skip
         assert not changes_results(key, {"memory": "gwr"}), key
+
+
+def test_a_run_recorded_before_flush_denormals_ran_without_it():
+    from mapreplay.rundir import run_config
+
+    assert run_config({"config": {"env": "X-v5"}})["flush_denormals"] is False
+    assert run_config({"config": {"env": "X-v5", "flush_denormals": True}})["flush_denormals"] is True
 
 
 def _baseline_sweep(tmp_path: Path) -> sw.Sweep:

@@ -101,6 +101,9 @@ def test_another_seed_other_metrics(runs, tmp_path):
     assert results(other) != results(runs["gwr"])
 
 
+_ORIGINAL_CHECKPOINT = _Run._checkpoint
+
+
 def crash_after_checkpoint(monkeypatch, at: int):
     original = _Run._checkpoint
 
@@ -125,6 +128,32 @@ def test_resume_after_a_crash_equals_the_uninterrupted_run(runs, tmp_path, monke
     assert resume(run) == run
     assert results(run, RESULT_COLUMNS) == results(runs[memory], RESULT_COLUMNS)  # memory_bytes too
     assert not list(run.glob("checkpoint-*"))  # removed once the run finished
+
+
+def test_a_run_recorded_without_flush_denormals_resumes_without_it(tmp_path, monkeypatch):
+    """A new run records flush_denormals (on by default) and its agent uses it; a run folder
+    written before the setting existed (no such key in config.json) resumes with it off, as that
+    code ran, and ``train`` with today's default still continues it."""
+    made = []
+    original = _Run._setup
+
+    def setup_and_note(self):
+        original(self)
+        made.append(self.agent.flush_denormals)
+
+    monkeypatch.setattr(_Run, "_setup", setup_and_note)
+    cfg = small(tmp_path, "fifo", checkpoint_every=100, run_name="old")
+    crash_after_checkpoint(monkeypatch, at=200)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        train(cfg)
+    config_file = tmp_path / "old" / "config.json"
+    config = json.loads(config_file.read_text())
+    assert config["config"]["flush_denormals"] is True and made == [True]
+    del config["config"]["flush_denormals"]  # as older code wrote it
+    config_file.write_text(json.dumps(config))
+    monkeypatch.setattr(_Run, "_checkpoint", _ORIGINAL_CHECKPOINT)  # no more crashes
+    assert train(cfg, tmp_path / "old") == tmp_path / "old"
+    assert made == [True, False]
 
 
 def test_truncation_ends_the_episode_but_is_not_done(tmp_path, monkeypatch):

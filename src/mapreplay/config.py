@@ -63,6 +63,8 @@ class TrainConfig:
     """Critic Adam L2 weight decay."""
     expl_noise: float = 0.1
     """Std of the Gaussian exploration noise, as a fraction of the action range's half-width."""
+    flush_denormals: bool = True
+    """DDPG's update counts float32 values below 1.2e-38 as 0: 2-4.6x faster late in a run (rounding only)."""
 
     # --- GWR-R (Table 1): GWRParams's fields, flat flags (--activation-threshold) --------
     gwr: Annotated[GWRParams, tyro.conf.OmitArgPrefixes] = dataclasses.field(default_factory=GWRParams)

@@ -85,9 +85,11 @@ def env_slug(env: str) -> str:
 
 
 # Entries of a run's config that say how it is executed, shown, stored or named, or what
-# machine and library versions ran it: they never change what it computes.
+# machine and library versions ran it: they never change what it computes (torch_threads and
+# flush_denormals change floating-point rounding only, as fused Adam does).
 PLUMBING = frozenset({
     "runs_dir", "run_name", "progress", "checkpoint_every", "torch_threads", "tensorboard",
+    "flush_denormals",  # rounding below 1.2e-38 only, as torch_threads and fused Adam
     "versions", "version", "mapreplay_version", "torch_version", "numpy_version", "gymnasium_version",
     "mujoco_version", "python_version", "git_commit", "started", "host", "hostname",
 })  # fmt: skip
@@ -265,7 +267,8 @@ def read_json_file(path: Path) -> dict[str, Any]:
 
 # Settings added after runs were recorded without them, with the value the code that wrote those
 # runs used: an old run is the same setting as a new one that names that value.
-WRITTEN_BEFORE = {"context_dtype": "float32", "switch_at": None, "variant": "paper"}
+WRITTEN_BEFORE = {"context_dtype": "float32", "switch_at": None, "variant": "paper",
+                  "flush_denormals": False}  # fmt: skip
 
 
 def run_config(data: dict[str, Any]) -> dict[str, Any]:

@@ -107,7 +107,10 @@ def load_config(run_dir: str | os.PathLike[str]) -> TrainConfig:
         raise ValueError(f"{str(run_dir)!r} is not a mapreplay run folder (no {CONFIG_FILE})")
     try:
         data = json.loads(path.read_text())
-        return TrainConfig.from_dict(data["config"]).validate(check_env=False)
+        if not isinstance(data["config"], dict):
+            raise TypeError(f"its config must be an object; got {type(data['config']).__name__}")
+        # settings added since the run was recorded get the value the code that ran it used
+        return TrainConfig.from_dict(rundir.run_config(data)).validate(check_env=False)
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{str(path)!r} is not a valid run config ({exc})") from exc
 
@@ -131,6 +134,7 @@ def make_agent(cfg: TrainConfig, state_dim: int, action_dim: int, low: Any, high
             actor_lr=cfg.actor_lr,
             critic_lr=cfg.critic_lr,
             critic_weight_decay=cfg.critic_weight_decay,
+            flush_denormals=cfg.flush_denormals,
         )
     if cfg.agent.startswith("sb3-"):  # SB3's learner in this loop, memory and run folder
         from mapreplay.integrations.sb3_agent import SB3Agent

@@ -144,3 +144,53 @@ def test_save_and_load_files(tmp_path):
 def test_bad_bounds():
     with pytest.raises(ValueError, match="bounds"):
         DDPG(D, A, -np.inf, np.inf)
+
+
+# ---------------------------------------------------------------------------------------------
+# flush_denormals: rounding below the smallest normal float32, and nothing else
+
+TINY = 1e-39  # a float32 denormal (the smallest normal is 1.18e-38)
+
+
+def test_flushed_denormals_holds_only_within_the_block():
+    from mapreplay.agents.ddpg import flushed_denormals
+
+    x = torch.tensor([TINY], dtype=torch.float32)
+    assert (x * 1.0).item() != 0.0
+    with flushed_denormals(True):
+        assert (x * 1.0).item() == 0.0
+    assert (x * 1.0).item() != 0.0  # off again afterwards
+    with pytest.raises(RuntimeError), flushed_denormals(True):
+        raise RuntimeError("inside")
+    assert (x * 1.0).item() != 0.0  # and after an error in the block
+    with flushed_denormals(False):
+        assert (x * 1.0).item() != 0.0
+
+
+def _denormal_weight_after_one_update(flush: bool) -> float:
+    """critic.l1.weight[0, 0] set to a denormal, and state[:, 0] = 0 in the batch, so that its
+    gradient is its weight decay alone: 0.01 * 1e-39 = 1e-41."""
+    ag = make(flush_denormals=flush)
+    with torch.no_grad():
+        ag.critic.l1.weight[0, 0] = TINY
+    batch = fixed_batch()
+    batch.states[:, 0] = 0.0
+    ag.update(batch)
+    return float(ag.critic.l1.weight[0, 0].detach())
+
+
+def test_flush_denormals_changes_what_lies_below_the_smallest_normal():
+    # Adam's first step moves a weight by lr * sign(grad) whatever the gradient's size:
+    # 1e-39 - 1e-3 * 1e-41 / (|1e-41| + 1e-8) = 1e-39 - 1e-36
+    assert _denormal_weight_after_one_update(flush=False) == pytest.approx(1e-39 - 1e-36, rel=1e-3)
+    # flushed, the weight reads as 0, so does its gradient: 0 - 0 = 0
+    assert _denormal_weight_after_one_update(flush=True) == 0.0
+
+
+def test_flush_denormals_leaves_an_update_without_denormals_as_it_was():
+    a, b = make(), make(flush_denormals=True)
+    assert (a.flush_denormals, b.flush_denormals) == (False, True)
+    for seed in range(5):
+        assert a.update(fixed_batch(seed)) == b.update(fixed_batch(seed))
+    for p, q in zip(a.critic.parameters(), b.critic.parameters(), strict=True):
+        assert torch.equal(p, q)

@@ -7,11 +7,20 @@ Two departures that change no number of the original on the paper's tasks:
   ``scale = (high - low) / 2`` and ``bias = (high + low) / 2`` (= ``max_action * tanh`` when
   ``low = -high``, as on every MuJoCo task);
 - the actor's backward pass skips the critic's weight gradients, which the original computes
-  and then throws away (the critic's optimiser zeroes them before its next step)."""
+  and then throws away (the critic's optimiser zeroes them before its next step).
+
+One option that changes rounding only: ``flush_denormals=True`` runs each update with the CPU's
+flush-to-zero and denormals-are-zero modes on (``torch.set_flush_denormal``), so float32 values
+below 1.2e-38 count as 0. Late in a run the critic's weight decay leaves many weights and Adam
+moments there (24k weights and 184k moments of a HalfCheetah agent after 130k steps), and the CPU
+handles each such value in microcode, 2-4.6x slower updates on this project's machine
+(docs/training.md). Off by default here; ``mapreplay train`` turns it on."""
 
 from __future__ import annotations
 
+import contextlib
 import copy
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -68,6 +77,21 @@ def make_adam(params: Any, lr: float, weight_decay: float = 0.0) -> torch.optim.
         return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay)
 
 
+@contextlib.contextmanager
+def flushed_denormals(on: bool) -> Iterator[None]:
+    """Within the block, float32/float64 values below the smallest normal count as zero on this
+    thread (FTZ and DAZ; with one torch thread every op of an update runs on it); afterwards the
+    modes are off again, as torch starts."""
+    if not on:
+        yield
+        return
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
+
+
 class DDPG:
     """Deep deterministic policy gradient (Lillicrap et al. 2016) in Fujimoto's layout."""
 
@@ -84,6 +108,7 @@ class DDPG:
         critic_lr: float = 1e-3,
         critic_weight_decay: float = 1e-2,
         device: str | torch.device = "cpu",
+        flush_denormals: bool = False,
     ):
         low = np.broadcast_to(np.asarray(action_low, np.float32), (action_dim,))
         high = np.broadcast_to(np.asarray(action_high, np.float32), (action_dim,))
@@ -102,6 +127,7 @@ class DDPG:
         self.critic_target = copy.deepcopy(self.critic)
         self.critic_optimizer = make_adam(self.critic.parameters(), critic_lr, critic_weight_decay)
         self.fused = bool(self.critic_optimizer.defaults.get("fused"))
+        self.flush_denormals = bool(flush_denormals)
         self.total_it = 0
 
     @torch.inference_mode()
@@ -115,7 +141,12 @@ class DDPG:
         return self.update(memory.sample(batch_size))
 
     def update(self, batch: Batch) -> dict[str, float]:
-        """One gradient step of critic, actor and both targets on ``batch``."""
+        """One gradient step of critic, actor and both targets on ``batch`` (with denormals
+        flushed, when the agent was made so)."""
+        with flushed_denormals(self.flush_denormals):
+            return self._update(batch)
+
+    def _update(self, batch: Batch) -> dict[str, float]:
         self.total_it += 1
         state, action, next_state, reward, done = batch.to_torch(self.device)
 
