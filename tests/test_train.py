@@ -83,6 +83,18 @@ def test_reservoir_memory_run(tmp_path):
     assert json.loads((run / "summary.json").read_text())["memory"] == "reservoir"
 
 
+def test_a_reservoir_that_never_fills_runs_the_fifo_baselines_run(runs, tmp_path):
+    """A reservoir holding every step draws no replacement, so its sampling draws are the FIFO's:
+    a byte-matched reservoir larger than the run (docs/EQUAL_SIZE.md) is the baseline's run."""
+    run = train(small(tmp_path, "reservoir", capacity=1_000_000))
+    columns = [c for c in RESULT_COLUMNS if c != "memory_bytes"]  # the arrays grow differently
+    assert results(run, columns) == results(runs["fifo"], columns)
+    a = FIFOReplay.load(runs["fifo"] / "memory.npz").sample(64)
+    b = ReservoirReplay.load(run / "memory.npz").sample(64)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_time_split_is_recorded(runs):
     last = read_metrics(runs["gwr"])[-1]
     assert last["update_s"] > 0 and last["mem_add_s"] > 0 and last["mem_sample_s"] > 0
