@@ -168,6 +168,37 @@ def test_a_run_recorded_without_flush_denormals_resumes_without_it(tmp_path, mon
     assert made == [True, False]
 
 
+def test_a_checkpoint_from_before_a_column_existed_resumes(runs, tmp_path, monkeypatch):
+    """A run started by an older version (no batch_diversity: not in its config.json's
+    metrics_columns, its metrics.csv or its checkpoint's rows) continues under this one, and goes
+    on without the column, as it began."""
+    cfg = small(tmp_path, "gwr", checkpoint_every=100, run_name="old")
+    crash_after_checkpoint(monkeypatch, at=200)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        train(cfg)
+    monkeypatch.setattr(_Run, "_checkpoint", _ORIGINAL_CHECKPOINT)
+    run = tmp_path / "old"
+    config = json.loads((run / "config.json").read_text())
+    config["metrics_columns"].remove("batch_diversity")
+    (run / "config.json").write_text(json.dumps(config))
+    loop_file = run / "checkpoint-000000200" / "loop.json"
+    loop = json.loads(loop_file.read_text())
+    for row in loop["rows"]:
+        del row["batch_diversity"]
+    loop_file.write_text(json.dumps(loop))
+    with open(run / "metrics.csv") as fh:
+        old_rows = list(csv.DictReader(fh))
+    with open(run / "metrics.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, config["metrics_columns"], extrasaction="ignore")
+        w.writeheader()
+        w.writerows(old_rows)
+    assert resume(run) == run
+    with open(run / "metrics.csv") as fh:
+        assert next(csv.reader(fh)) == config["metrics_columns"]
+    columns = [c for c in RESULT_COLUMNS if c != "batch_diversity"]
+    assert results(run, columns) == results(runs["gwr"], columns)
+
+
 def test_truncation_ends_the_episode_but_is_not_done(tmp_path, monkeypatch):
     """Pendulum-v1 never terminates; its 200-step time limit must reach the memory as done=0.
     A crash in the third episode also checks the replay of an episode that began with an

@@ -19,6 +19,7 @@ import os
 import re
 import shutil
 import zipfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
@@ -195,7 +196,7 @@ def load(run: _Run, name: str) -> None:
 
     try:
         loop = json.loads((path / "loop.json").read_text())
-        _check_loop(loop)
+        _check_loop(loop, run.columns)
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise damaged("loop.json", exc) from exc
     step = int(name.split("-")[1])
@@ -301,9 +302,10 @@ def _is_num(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
-def _check_loop(loop: Any) -> None:
+def _check_loop(loop: Any, columns: Sequence[str] = CSV_COLUMNS) -> None:
     """``ValueError`` naming the first entry of a checkpoint's ``loop.json`` that is missing or
-    of the wrong type (checked before anything of it is used)."""
+    of the wrong type (checked before anything of it is used). Its rows must hold the run's own
+    ``metrics.csv`` columns (``columns``): a run started before a column existed has none of it."""
     if not isinstance(loop, dict):
         raise ValueError(f"expected a JSON object, got {type(loop).__name__}")
     kinds: dict[str, tuple[Any, str]] = {
@@ -331,7 +333,7 @@ def _check_loop(loop: Any) -> None:
     for i, row in enumerate(loop["rows"]):
         if not isinstance(row, dict):
             raise ValueError(f"'rows'[{i}] must be an object; got {_short(row)}")
-        for col in CSV_COLUMNS:
+        for col in columns:
             if not _is_num(row.get(col)):
                 raise ValueError(f"'rows'[{i}][{col!r}] must be a number; got {_short(row.get(col))}")
     for key in TIME_KEYS:
