@@ -215,6 +215,10 @@ def test_given_capacities_size_each_seed_and_label_the_setting(tmp_path: Path) -
     assert sw.trial_meta(s, s.trials[1])["match"] == {
         "label": "a_T = 0.92", "per_seed": True, "capacity": 61, "given": True}  # fmt: skip
     assert sw.trial_meta(s, s.trials[3])["match"]["label"] == "res"  # no label: the setting's name
+    # a capacity (or a match) in [base] is replaced, not matched
+    based = sw.build_sweep({**data, "base": {**data["base"], "capacity": "match:x"}}, tmp_path)
+    assert [t.config["capacity"] for t in based.trials] == [40, 61, 7, 9]
+    assert all(t.match is None for t in based.trials)
     report = sw.run_sweep(s, sw.LocalBackend(1), runner=FAKE, log=lambda _: None)
     assert report.ok and len(report.ran) == 4
     run = load_run(s.results / "fifo_nodes" / "InvertedPendulum-v5__fifo__2")

@@ -211,6 +211,7 @@ def build_sweep(
         check_keys(s, what, set())
         merged = {**base, **s}
         if given is not None:
+            merged.pop("capacity", None)  # [base]'s, if any: the given ones replace it
             merged.setdefault("memory", "fifo")
             if merged["memory"] not in MATCHED_MEMORIES[True]:
                 raise SweepError(f"{where}: {what}: capacity_per_seed is for memory = 'fifo' or "
