@@ -30,7 +30,6 @@ from mapreplay.envs.switching import restore_steps
 from mapreplay.memory.base import rng_from_json, rng_state_json
 from mapreplay.rundir import (
     CONFIG_FILE,
-    CSV_COLUMNS,
     STATE_FILE,
     SUMMARY_FILE,
     TIME_KEYS,
@@ -302,7 +301,7 @@ def _is_num(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
-def _check_loop(loop: Any, columns: Sequence[str] = CSV_COLUMNS) -> None:
+def _check_loop(loop: Any, columns: Sequence[str]) -> None:
     """``ValueError`` naming the first entry of a checkpoint's ``loop.json`` that is missing or
     of the wrong type (checked before anything of it is used). Its rows must hold the run's own
     ``metrics.csv`` columns (``columns``): a run started before a column existed has none of it."""

@@ -55,6 +55,13 @@ if TYPE_CHECKING:
 ENV_ORDER = ["InvertedPendulum-v5", "Reacher-v5", "HalfCheetah-v5", "Walker2d-v5"]
 GROUP_ORDER = {BASELINE: 0, "a_T": 1, "h_T": 2, "gwr": 3, "fifo": 4, "reservoir": 5, "authors": 6}
 FIG_FORMATS = ("png", "pdf")
+# the columns of runs.csv and curves.csv (which --archive reads back)
+RUNS_COLUMNS = ["env", "setting", "group", "value", "seed", "complete", "evaluations",
+                "final_timestep", "final_nodes", "final_bytes", "mean_return", "final_return",
+                "runtime_s", "path"]  # fmt: skip
+CURVES_COLUMNS = ["env", "setting", "group", "value", "timestep", "n", "return_mean", "return_std",
+                  "memory_mean", "memory_std"]  # fmt: skip
+ARCHIVE_PREFIX = "archive:"  # the path column of a run that comes from the archive's tables
 
 
 # ---------------------------------------------------------------------------------------------
@@ -198,9 +205,8 @@ def curves_table(runs: list[Run], table: pd.DataFrame, root: Path) -> pd.DataFra
         rel = str(r.path.relative_to(root)) if r.path != root else "."
         m = m.assign(env=r.env, setting=label_of[rel], group=r.setting.group, value=r.setting.value)
         frames.append(m)
-    cols = CURVES_COLUMNS
     if not frames:
-        return pd.DataFrame(columns=cols)
+        return pd.DataFrame(columns=CURVES_COLUMNS)
     all_rows = pd.concat(frames, ignore_index=True)
     g = all_rows.groupby(["env", "setting", "timestep"], sort=False)
     df = g.agg(
@@ -212,15 +218,7 @@ def curves_table(runs: list[Run], table: pd.DataFrame, root: Path) -> pd.DataFra
         memory_mean=("memory_size", "mean"),
         memory_std=("memory_size", _std),
     ).reset_index()
-    return _sorted(df[cols], extra=["timestep"])
-
-
-RUNS_COLUMNS = ["env", "setting", "group", "value", "seed", "complete", "evaluations",
-                "final_timestep", "final_nodes", "final_bytes", "mean_return", "final_return",
-                "runtime_s", "path"]  # fmt: skip
-CURVES_COLUMNS = ["env", "setting", "group", "value", "timestep", "n", "return_mean", "return_std",
-                  "memory_mean", "memory_std"]  # fmt: skip
-ARCHIVE_PREFIX = "archive:"  # the path column of a run that comes from the archive's tables
+    return _sorted(df[CURVES_COLUMNS], extra=["timestep"])
 
 
 def archived_tables(archive: str | Path, live: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -426,10 +424,11 @@ def make_report(results_dir: str | Path, out: str | Path | None = None,
         raise FileNotFoundError(f"no readable run folders under {root} ({len(skipped)} left out)")
     table = runs_table(runs, root)
     curves = curves_table(runs, table, root)
-    archived = pd.DataFrame(columns=RUNS_COLUMNS)
+    n_archived = 0
     if archive is not None:  # read before anything is written: a bad archive changes nothing
         archived, old_curves = archived_tables(archive, table)
-        if len(archived):
+        n_archived = len(archived)
+        if n_archived:
             table = _sorted(pd.concat([table, archived], ignore_index=True), extra=["seed"])
             curves = _sorted(pd.concat([curves, old_curves], ignore_index=True), extra=["timestep"])
     summary = summary_table(table)
@@ -457,7 +456,7 @@ def make_report(results_dir: str | Path, out: str | Path | None = None,
     written += task_files + diversity_files + figures
 
     text = report_markdown(summary, table, root, figures, skipped,
-                           archive=(Path(archive), len(archived)) if archive is not None else None)
+                           archive=(Path(archive), n_archived) if archive is not None else None)
     (out_dir / "report.md").write_text(text + ("\n" + forgetting_md if forgetting_md else ""))
     written.append("report.md")
     return [out_dir / w for w in written]
