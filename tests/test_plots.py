@@ -284,7 +284,7 @@ def test_a_finished_run_whose_metrics_stop_early_is_unfinished(tmp_path: Path) -
     assert "**1 unfinished run**" in (tmp_path / "out" / "report.md").read_text()
 
 
-def test_labels_of_close_points_alternate_above_and_below():
+def test_labels_keep_clear_of_points_labels_and_the_frame():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -292,11 +292,48 @@ def test_labels_of_close_points_alternate_above_and_below():
 
     from mapreplay.plots import _label_points
 
-    fig, ax = plt.subplots()
-    _label_points(ax, [30_000, 55_000, 97_000, 101_000], [0, 0, 0, 0], ["a", "b", "c", "d"])
-    offsets = [(t.get_text(), tuple(t.xyann)) for t in ax.texts]
-    # d is within 8 % of the span (71k) of c: below it
-    assert offsets == [("a", (3, 3)), ("b", (3, 3)), ("c", (3, 3)), ("d", (3, -10))]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.set_xlim(0, 10)
+    ax.set_ylim(0, 10)
+    fig.canvas.draw()
+    # alpha's label, right and above, would run over beta's point half a unit (about 25 px) to
+    # its right: it goes right and below. beta's is then free where it is first tried. gamma sits
+    # at the right edge: its label goes left. The empty label only keeps its point clear.
+    _label_points(ax, [5.0, 5.5, 9.95, 1.0], [5.0, 5.0, 2.0, 1.0], ["alpha", "beta", "gamma", ""])
+    placed = [(t.get_text(), tuple(t.xyann), t.get_horizontalalignment()) for t in ax.texts]
+    assert placed == [("alpha", (4, -11), "left"), ("beta", (4, 3), "left"), ("gamma", (-4, 3), "right")]
+    plt.close(fig)
+
+
+def test_reacher_labels_do_not_overlap(tmp_path: Path):
+    """Figure 4's Reacher panel, whose labels ran into each other: the a_T and h_T sweeps' final
+    points as measured (nodes, mean return), a legend, and not one label box overlapping
+    another, or leaving the axes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mapreplay.plots import _label_points, _overlap
+
+    pts = {"a_T=0.91": (101_796, -12.4), "a_T=0.83": (97_228, -12.3), "a_T=0.68": (54_633, -12.0),
+           "a_T=0.55": (33_214, -12.9), "h_T=0.9": (67_190, -12.5), "h_T=0.65": (52_713, -12.5),
+           "FIFO ≡ a_T=0.55": (33_214, -14.5), "a_T=0.55 (authors')": (24_390, -13.9),
+           "": (100_000, -12.6)}  # fmt: skip
+    fig, ax = plt.subplots(figsize=(4.6, 3.7))
+    xs, ys = zip(*pts.values(), strict=True)
+    ax.plot(xs, ys, "o", label="points")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.canvas.draw()
+    _label_points(ax, xs, ys, list(pts))
+    r = fig.canvas.get_renderer()
+    frame = ax.get_window_extent(r)
+    boxes = [(b.x0, b.y0, b.x1, b.y1) for b in (t.get_window_extent(r) for t in ax.texts)]
+    assert sorted(t.get_text() for t in ax.texts) == sorted(k for k in pts if k)
+    for i, a in enumerate(boxes):
+        assert frame.x0 <= a[0] and a[2] <= frame.x1 and frame.y0 <= a[1] and a[3] <= frame.y1
+        assert not any(_overlap(a, b) for b in boxes[i + 1 :])
     plt.close(fig)
 
 

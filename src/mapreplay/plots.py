@@ -322,6 +322,8 @@ def _tradeoff_figure(summary: pd.DataFrame) -> Any:
     panels = (("final_nodes_mean", "final memory size (nodes / rows)"),
               ("final_bytes_mean", "final memory (MiB)"))  # fmt: skip
     letters = iter("ABCDEFGHIJKLMNOPQRSTUVWXYZ")
+    # each axes' labels (x, y, text), placed once the layout is final
+    pending: dict[Any, list[tuple[float, float, str]]] = {}
     for row, (column, xlabel) in enumerate(panels):
         scale = 2**20 if column == "final_bytes_mean" else 1
         for ax, env in zip(axes[row], envs, strict=False):
@@ -336,17 +338,20 @@ def _tradeoff_figure(summary: pd.DataFrame) -> Any:
                     marker=marker, linestyle=ls, capsize=3, label=name, ms=9 if marker == "*" else 6,
                     color="black" if group == BASELINE else None,
                 )  # fmt: skip
-                if group != BASELINE:
-                    _label_points(ax, g[column].to_numpy() / scale, g["mean_return_mean"].to_numpy(),
-                                  [_point_label(v) for v in g["setting"]])  # fmt: skip
+                labels = [_point_label(v) if group != BASELINE else "" for v in g["setting"]]
+                pending.setdefault(ax, []).extend(zip(
+                    (g[column] / scale).tolist(), g["mean_return_mean"].tolist(), labels, strict=True))
             ax.set_title(f"({next(letters)}) {env}", fontsize=10, loc="left")
             if scale == 1:  # 30k, not 30000: Reacher's five-digit ticks ran into each other
                 ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k"))
             ax.set_xlabel(xlabel)
             ax.set_ylabel("mean return over all evaluations")
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=8)
+            ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
+    fig.canvas.draw()  # the layout and the legends' places, which the labels keep clear of
+    for ax, points in pending.items():
+        _label_points(ax, [p[0] for p in points], [p[1] for p in points], [p[2] for p in points])
     return fig
 
 
@@ -356,15 +361,55 @@ def _point_label(setting: Any) -> str:
     return str(setting).replace(", h_T = 1, authors' code", " (authors')").replace(" = ", "=")
 
 
-def _label_points(ax: Any, xs: Any, ys: Any, labels: list[str]) -> None:
-    """Annotate points sorted by x; a point within 8 % of the axis' x span of the previous one
-    takes its label below the point, so that neighbours' labels do not overlap (Reacher's a_T
-    0.91 and 0.83 end within 5 % of each other)."""
-    span = (max(xs) - min(xs)) or 1.0
-    below = False
-    for i, (x, y, text) in enumerate(zip(xs, ys, labels)):
-        below = i > 0 and abs(x - xs[i - 1]) < 0.08 * span and not below
-        ax.annotate(text, (x, y), fontsize=7, xytext=(3, -10 if below else 3), textcoords="offset points")
+Box = tuple[float, float, float, float]  # x0, y0, x1, y1 in display space
+
+# Where a label may go, in points from its point, tried in this order: right above, right below,
+# left above, left below, then further up and down. (dx, dy, horizontal alignment)
+LABEL_OFFSETS = ((4, 3, "left"), (4, -11, "left"), (-4, 3, "right"), (-4, -11, "right"),
+                 (4, 12, "left"), (4, -20, "left"), (-4, 12, "right"), (-4, -20, "right"))  # fmt: skip
+
+
+def _label_points(ax: Any, xs: Sequence[float], ys: Sequence[float], labels: Sequence[str]) -> None:
+    """Annotate each point of an axes (all its series at once) with its label, at the first of
+    ``LABEL_OFFSETS`` where the label's box overlaps no label placed before it, no point and not
+    the legend, and stays inside the axes; where none is free, at the first offset. A point whose
+    label is empty is only kept clear. Call it once the figure's layout is final and drawn (the
+    draw fixes the legend's place): the boxes are measured in display space. (Reacher's a_T .91
+    and .83 end within 5 % of each other, its h_T .65 beside a_T .68: labels placed by x alone,
+    one series at a time, ran into each other.)"""
+    renderer = ax.figure.canvas.get_renderer()
+    frame = ax.get_window_extent(renderer)
+    taken: list[Box] = []
+    for x, y in zip(xs, ys, strict=True):  # each point as a box of ±4 px
+        px, py = ax.transData.transform((x, y))
+        taken.append((px - 4, py - 4, px + 4, py + 4))
+    legend = ax.get_legend()
+    if legend is not None:
+        lb = legend.get_window_extent(renderer)
+        taken.append((lb.x0, lb.y0, lb.x1, lb.y1))
+
+    def place(x: float, y: float, text: str, dx: int, dy: int, ha: str) -> tuple[Any, Box]:
+        ann = ax.annotate(text, (x, y), fontsize=7, xytext=(dx, dy), textcoords="offset points", ha=ha)
+        box = ann.get_window_extent(renderer)
+        return ann, (box.x0, box.y0, box.x1, box.y1)
+
+    for x, y, text in zip(xs, ys, labels, strict=True):
+        if not text:
+            continue
+        for dx, dy, ha in LABEL_OFFSETS:
+            ann, b = place(x, y, text, dx, dy, ha)
+            inside = b[0] >= frame.x0 and b[2] <= frame.x1 and b[1] >= frame.y0 and b[3] <= frame.y1
+            if inside and not any(_overlap(b, t) for t in taken):
+                break
+            ann.remove()
+        else:  # no free place: the first one, where a reader looks first
+            ann, b = place(x, y, text, *LABEL_OFFSETS[0])
+        taken.append(b)
+
+
+def _overlap(a: Box, b: Box) -> bool:
+    """Whether two boxes (x0, y0, x1, y1) share area."""
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
 
 
 def _save(fig: Any, out: Path, stem: str) -> list[str]:
