@@ -159,6 +159,9 @@ def test_figure_series(out: Path) -> None:
     fig = plots._curve_figure(c, {"baseline", "a_T", "gwr", "fifo"}, "t")
     (ret_ip, mem_ip), (_, mem_re) = fig.axes[0:2], fig.axes[2:4]
     assert [ln.get_label() for ln in ret_ip.lines] == ["baseline", "a_T = 0.9", "FIFO ≡ a_T = 0.9"]
+    # the comparison beside the sweep: a colour of its own and a dotted line
+    assert [ln.get_linestyle() for ln in ret_ip.lines] == ["--", "-", ":"]
+    assert ret_ip.lines[2].get_color() == "tab:red"
     assert list(mem_ip.lines[1].get_ydata()) == [2, 25, 50]
     assert [ln.get_label() for ln in mem_re.lines] == ["baseline", "a_T = 0.55"]
     fig3 = plots._curve_figure(c, {"baseline", "h_T"}, "t")

@@ -268,6 +268,10 @@ def _colors(labels: list[str]) -> dict[str, Any]:
     return out
 
 
+SWEEP_GROUPS = (BASELINE, "a_T", "h_T")
+COMPARISON_COLORS = ("tab:red", "tab:orange", "tab:cyan", "tab:pink", "tab:brown", "tab:gray")
+
+
 def _curve_figure(curves: pd.DataFrame, groups: set[str], title: str) -> Any:
     import matplotlib.pyplot as plt
 
@@ -280,8 +284,13 @@ def _curve_figure(curves: pd.DataFrame, groups: set[str], title: str) -> Any:
     letters = iter("ABCDEFGHIJKLMNOPQRSTUVWXYZ")
     for row, env in zip(axes, envs, strict=True):
         e = sel[sel["env"] == env]
+        group_of = dict(zip(e["setting"], e["group"], strict=False))
         labels = list(dict.fromkeys(e["setting"]))
-        colors = _colors(labels)
+        # the sweep's own settings take the colour scale; comparisons beside it (a smaller FIFO,
+        # a reservoir, the authors' code) a colour and a dotted line of their own
+        colors = _colors([lab for lab in labels if group_of[lab] in SWEEP_GROUPS])
+        for i, lab in enumerate(lab for lab in labels if group_of[lab] not in SWEEP_GROUPS):
+            colors[lab] = COMPARISON_COLORS[i % len(COMPARISON_COLORS)]
         ax_r: Axes = row[0]
         ax_m: Axes = row[1]
         for lab in labels:
@@ -290,7 +299,7 @@ def _curve_figure(curves: pd.DataFrame, groups: set[str], title: str) -> Any:
             for ax, col in ((ax_r, "return"), (ax_m, "memory")):
                 mu = c[f"{col}_mean"].to_numpy(dtype=float)
                 sd = c[f"{col}_std"].to_numpy(dtype=float)
-                style = "--" if lab == BASELINE else "-"
+                style = "--" if lab == BASELINE else "-" if group_of[lab] in SWEEP_GROUPS else ":"
                 ax.plot(t, mu, style, color=colors[lab], label=lab, lw=1.4)
                 ax.fill_between(t, mu - sd, mu + sd, color=colors[lab], alpha=0.18, lw=0)
         ax_r.set_title(f"({next(letters)}) Episode return, {env}", fontsize=10, loc="left")
