@@ -366,6 +366,27 @@ def test_figure_4_has_a_bytes_row():
     assert xs[0] == 1.0 and xs[-1] == 3.0  # bytes in MiB
 
 
+def test_figure_4_gives_each_group_one_colour_in_every_panel():
+    """The authors'-code points were red beside an h_T sweep and orange without one: the
+    colour came from the order the groups were drawn in."""
+    import pandas as pd
+    from matplotlib.colors import to_hex
+
+    from mapreplay.plots import _tradeoff_figure
+
+    rows = [("A", "a_T", "a_T = 0.9"), ("A", "h_T", "h_T = 0.5"), ("A", "authors", "x"),
+            ("B", "a_T", "a_T = 0.9"), ("B", "authors", "x")]  # fmt: skip
+    summary = pd.DataFrame(
+        {"env": [r[0] for r in rows], "group": [r[1] for r in rows], "setting": [r[2] for r in rows],
+         "final_nodes_mean": [50.0, 60.0, 70.0, 50.0, 70.0], "final_bytes_mean": [2.0**20] * 5,
+         "mean_return_mean": [1.0, 2.0, 3.0, 1.0, 3.0], "mean_return_std": [0.0] * 5}
+    )  # fmt: skip
+    fig = _tradeoff_figure(summary)
+    for ax in fig.axes:
+        colours = {to_hex(line.get_color()) for line in ax.get_lines() if 3.0 in line.get_ydata()}
+        assert colours == {to_hex("C3")}
+
+
 # ---------------------------------------------------------------------------------------------
 # --archive: the tables of runs whose folders are gone
 

@@ -324,10 +324,11 @@ def _tradeoff_figure(summary: pd.DataFrame) -> Any:
 
     envs = sorted(summary["env"].unique(), key=_env_key)
     fig, axes = plt.subplots(2, len(envs), figsize=(4.6 * len(envs), 7.4), squeeze=False)
-    markers = {"a_T": ("o", "a_T trials"), "h_T": ("^", "h_T trials"), "gwr": ("s", "GWR-R other"),
-               "fifo": ("x", "FIFO (smaller)"), "reservoir": ("+", "reservoir"),
-               "authors": ("D", "authors' code"),
-               BASELINE: ("*", "baseline")}  # fmt: skip
+    # each group its marker, name and colour, the same in every panel
+    markers = {"a_T": ("o", "a_T trials", "C0"), "h_T": ("^", "h_T trials", "C1"),
+               "gwr": ("s", "GWR-R other", "C5"), "fifo": ("x", "FIFO (smaller)", "C2"),
+               "reservoir": ("+", "reservoir", "C4"), "authors": ("D", "authors' code", "C3"),
+               BASELINE: ("*", "baseline", "black")}  # fmt: skip
     panels = (("final_nodes_mean", "final memory size (nodes / rows)"),
               ("final_bytes_mean", "final memory (MiB)"))  # fmt: skip
     letters = iter("ABCDEFGHIJKLMNOPQRSTUVWXYZ")
@@ -337,7 +338,7 @@ def _tradeoff_figure(summary: pd.DataFrame) -> Any:
         scale = 2**20 if column == "final_bytes_mean" else 1
         for ax, env in zip(axes[row], envs, strict=False):
             s = summary[summary["env"] == env]
-            for group, (marker, name) in markers.items():
+            for group, (marker, name, color) in markers.items():
                 g = s[s["group"] == group].sort_values(column)
                 if g.empty:
                     continue
@@ -345,7 +346,7 @@ def _tradeoff_figure(summary: pd.DataFrame) -> Any:
                 ax.errorbar(
                     g[column] / scale, g["mean_return_mean"], yerr=g["mean_return_std"],
                     marker=marker, linestyle=ls, capsize=3, label=name, ms=9 if marker == "*" else 6,
-                    color="black" if group == BASELINE else None,
+                    color=color,
                 )  # fmt: skip
                 labels = [_point_label(v) if group != BASELINE else "" for v in g["setting"]]
                 pending.setdefault(ax, []).extend(zip(
