@@ -62,6 +62,15 @@ RUNS_COLUMNS = ["env", "setting", "group", "value", "seed", "complete", "evaluat
 CURVES_COLUMNS = ["env", "setting", "group", "value", "timestep", "n", "return_mean", "return_std",
                   "memory_mean", "memory_std"]  # fmt: skip
 ARCHIVE_PREFIX = "archive:"  # the path column of a run that comes from the archive's tables
+# Figures 2 and 3: a sweep's own settings take a colour scale; the comparisons beside it (a
+# smaller FIFO, a reservoir, the authors' code) these colours, and dotted lines
+SWEEP_GROUPS = (BASELINE, "a_T", "h_T")
+COMPARISON_COLORS = ("tab:red", "tab:orange", "tab:cyan", "tab:pink", "tab:brown", "tab:gray")
+# Figure 4's labels: where one may go, in points from its point, tried in this order: right
+# above, right below, left above, left below, then further up and down. (dx, dy, alignment)
+LABEL_OFFSETS = ((4, 3, "left"), (4, -11, "left"), (-4, 3, "right"), (-4, -11, "right"),
+                 (4, 12, "left"), (4, -20, "left"), (-4, 12, "right"), (-4, -20, "right"))  # fmt: skip
+Box = tuple[float, float, float, float]  # x0, y0, x1, y1 in display space
 
 
 # ---------------------------------------------------------------------------------------------
@@ -268,10 +277,6 @@ def _colors(labels: list[str]) -> dict[str, Any]:
     return out
 
 
-SWEEP_GROUPS = (BASELINE, "a_T", "h_T")
-COMPARISON_COLORS = ("tab:red", "tab:orange", "tab:cyan", "tab:pink", "tab:brown", "tab:gray")
-
-
 def _curve_figure(curves: pd.DataFrame, groups: set[str], title: str) -> Any:
     import matplotlib.pyplot as plt
 
@@ -284,10 +289,8 @@ def _curve_figure(curves: pd.DataFrame, groups: set[str], title: str) -> Any:
     letters = iter("ABCDEFGHIJKLMNOPQRSTUVWXYZ")
     for row, env in zip(axes, envs, strict=True):
         e = sel[sel["env"] == env]
-        group_of = dict(zip(e["setting"], e["group"], strict=False))
+        group_of = dict(zip(e["setting"], e["group"], strict=True))
         labels = list(dict.fromkeys(e["setting"]))
-        # the sweep's own settings take the colour scale; comparisons beside it (a smaller FIFO,
-        # a reservoir, the authors' code) a colour and a dotted line of their own
         colors = _colors([lab for lab in labels if group_of[lab] in SWEEP_GROUPS])
         for i, lab in enumerate(lab for lab in labels if group_of[lab] not in SWEEP_GROUPS):
             colors[lab] = COMPARISON_COLORS[i % len(COMPARISON_COLORS)]
@@ -357,7 +360,7 @@ def _tradeoff_figure(summary: pd.DataFrame) -> Any:
             ax.set_xlabel(xlabel)
             ax.set_ylabel("mean return over all evaluations")
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=8, loc="best")
+            ax.legend(fontsize=8)
     fig.tight_layout()
     fig.canvas.draw()  # the layout and the legends' places, which the labels keep clear of
     for ax, points in pending.items():
@@ -369,14 +372,6 @@ def _point_label(setting: Any) -> str:
     """A setting's label beside its point: ``a_T=0.96``; the authors'-code variant as
     ``a_T=0.96 (authors')`` (its full label ran across its neighbours' on InvertedPendulum)."""
     return str(setting).replace(", h_T = 1, authors' code", " (authors')").replace(" = ", "=")
-
-
-Box = tuple[float, float, float, float]  # x0, y0, x1, y1 in display space
-
-# Where a label may go, in points from its point, tried in this order: right above, right below,
-# left above, left below, then further up and down. (dx, dy, horizontal alignment)
-LABEL_OFFSETS = ((4, 3, "left"), (4, -11, "left"), (-4, 3, "right"), (-4, -11, "right"),
-                 (4, 12, "left"), (4, -20, "left"), (-4, 12, "right"), (-4, -20, "right"))  # fmt: skip
 
 
 def _label_points(ax: Any, xs: Sequence[float], ys: Sequence[float], labels: Sequence[str]) -> None:
