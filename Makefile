@@ -19,8 +19,15 @@ setup: $(STAMP)
 run: $(STAMP)
 	$(BIN)/mapreplay compare --env InvertedPendulum-v5 --activation-threshold 0.96 --max-timesteps 50000 --seed 0
 
+# The tests run hermetic: HOME and TMPDIR are new empty folders, made here and removed after, so a
+# test that needs what an earlier run left behind (a Ray folder, a cache, a config) fails here too.
+# The set-up above keeps the user's HOME, so pip finds its configuration as before.
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	@home=$$(mktemp -d) && tmp=$$(mktemp -d) && \
+	echo "make test: HOME=$$home TMPDIR=$$tmp (new, empty; removed afterwards)" && \
+	env -u XDG_CONFIG_HOME -u XDG_CACHE_HOME -u XDG_DATA_HOME -u XDG_STATE_HOME -u RAY_TMPDIR \
+	    -u MPLCONFIGDIR HOME="$$home" TMPDIR="$$tmp" $(BIN)/python -m pytest $(PYTEST_ARGS); \
+	rc=$$?; rm -rf "$$home" "$$tmp"; exit $$rc
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

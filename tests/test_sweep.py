@@ -8,6 +8,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -296,9 +297,14 @@ def test_the_variant_sets_each_trials_sampling(tmp_path: Path) -> None:
         assert TrainConfig.from_dict(t.config).to_dict() == t.config
 
 
-def test_ray_temp_dir_is_short() -> None:
+def test_ray_temp_dir_is_short(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     d = sw.ray_temp_dir(Path("/some/very/long/path" * 10))
-    assert str(d).startswith("/tmp/mr-ray-") and len(str(d)) <= sw.MAX_RAY_TEMP_LEN
+    assert len(str(d)) <= sw.MAX_RAY_TEMP_LEN and d.name.startswith("mr-") and len(d.name) == 11
+    short = tmp_path.root + "tmp"  # /tmp: the temporary folder when it is short enough
+    monkeypatch.setattr(tempfile, "tempdir", short)
+    assert sw.ray_temp_dir(Path("r")).parent == Path(short)
+    monkeypatch.setattr(tempfile, "tempdir", "/tmp/" + "x" * 40)  # too long for Ray's sockets
+    assert sw.ray_temp_dir(Path("r")).parent == Path("/tmp")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -364,6 +370,37 @@ def _wait_for(cond: Any, timeout: float, proc: subprocess.Popen[bytes]) -> None:
             pytest.fail(f"the sweep ended early ({proc.returncode}):\n{out[-3000:]}")
         time.sleep(0.2)
     pytest.fail("timed out")
+
+
+def _empty_home_and_tmp(tmp_path: Path) -> dict[str, str]:
+    """An environment whose HOME and TMPDIR are new empty folders: a machine where nothing ran.
+    TMPDIR is made in the temporary folder with a short name, so Ray's temp dir fits in it."""
+    home = tmp_path / "home"
+    home.mkdir()
+    tmp = tempfile.mkdtemp(prefix="", dir=tempfile.gettempdir())
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("XDG_", "RAY_TMPDIR", "MPLCONFIGDIR"))}
+    return env | {"HOME": str(home), "TMPDIR": tmp, RAY_NICE: "0"}
+
+
+def test_a_ray_sweep_needs_nothing_an_earlier_run_left(tmp_path: Path) -> None:
+    """``mapreplay sweep`` on a Ray of its own, from an empty HOME and TMPDIR: it runs, keeps its
+    Ray inside TMPDIR, and leaves no Ray folder behind."""
+    pytest.importorskip("ray")
+    cfg = tmp_path / "one.toml"
+    cfg.write_text(TINY.split("[[settings]]")[0] + '[[settings]]\nname = "first"\nmemory = "fifo"\n')
+    env = _empty_home_and_tmp(tmp_path)
+    storage = tmp_path / "sweeps"
+    cmd = [sys.executable, "-m", "mapreplay.cli", "sweep", str(cfg), "--storage", str(storage),
+           "--num-cpus", "1", "--quiet"]  # fmt: skip
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+        assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+        assert "1 trials; 0 were finished, 1 ran now, 0 failed" in out.stdout + out.stderr
+        assert is_complete(storage / "tiny" / "first" / "InvertedPendulum-v5__fifo__0")
+        left = [p.name for p in Path(env["TMPDIR"]).iterdir()]
+        assert not any("ray" in n or n.startswith("mr-") for n in left), left  # its Ray dir is gone
+    finally:
+        shutil.rmtree(env["TMPDIR"], ignore_errors=True)
 
 
 def test_ray_sweep_stopped_and_resumed(tmp_path: Path, ray_session: None) -> None:

@@ -108,6 +108,11 @@ def test_a_sweep_on_a_cluster_survives_losing_a_node(tmp_path: Path, monkeypatch
     runs = [storage / "cluster" / "g" / f"InvertedPendulum-v5__gwr__{s}" for s in (0, 1)]
     monkeypatch.setenv(RAY_NICE, "0")  # the nodes' raylets start their workers with it
     temp = sw.ray_temp_dir(Path(f"test-cluster-{os.getpid()}"))
+    # Cluster() writes the head's address to {RAY_TMPDIR or TMPDIR}/ray/ray_current_cluster even
+    # when the nodes have a temp_dir of their own, and does not make that folder: point it into
+    # this test's own temp dir and make it, so that nothing an earlier Ray left is needed
+    (temp / "ray").mkdir(parents=True, exist_ok=True)
+    monkeypatch.setenv("RAY_TMPDIR", str(temp))
     nodes = {"num_cpus": 1, "temp_dir": str(temp)}
     cluster = Cluster(initialize_head=True, head_node_args=nodes, enable_token_auth=False)
     log = tmp_path / "sweep.log"  # a file, not a pipe: nothing can block the sweep's output
@@ -119,8 +124,12 @@ def test_a_sweep_on_a_cluster_survives_losing_a_node(tmp_path: Path, monkeypatch
         cmd = [sys.executable, "-m", "mapreplay.cli", "sweep", str(cfg), "--storage", str(storage),
                "--address", cluster.address, "--quiet"]  # fmt: skip
         with open(log, "wb") as f:
-            proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT,
-                                    start_new_session=True, env=os.environ | {RAY_NICE: "0"})  # fmt: skip
+            # the sweep as on a machine where nothing ran before: HOME and TMPDIR new and empty
+            home, tmp = tmp_path / "home", tmp_path / "tmp"
+            home.mkdir(), tmp.mkdir()
+            env = os.environ | {RAY_NICE: "0", "HOME": str(home), "TMPDIR": str(tmp)}
+            env.pop("RAY_TMPDIR")
+            proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, start_new_session=True, env=env)
 
         def on_worker() -> list[Path]:  # the trial training on the worker node, once it has a checkpoint
             return [r for r in runs if _checkpointed(r) and _parent(_trainer(r) or 0) == raylet]

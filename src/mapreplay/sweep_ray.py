@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -31,10 +32,15 @@ def _ray_trial(params: dict[str, Any], payloads: dict[str, dict[str, Any]]) -> N
 
 
 def ray_temp_dir(results: Path, pid: int | None = None) -> Path:
-    """A short temp dir of this sweep's own Ray: one per results folder and driver process."""
+    """A short temp dir of this sweep's own Ray: one per results folder and driver process, in
+    the temporary folder (``TMPDIR``) when its path is short enough for Ray's sockets, else in
+    ``/tmp``. Ray makes it itself: nothing an earlier run left is needed."""
     tag = hashlib.sha1(f"{results}:{pid or os.getpid()}".encode()).hexdigest()[:8]
-    base = Path("/tmp") if Path("/tmp").is_dir() else Path(os.path.realpath(os.sep))
-    return base / f"mr-ray-{tag}"
+    name = f"mr-{tag}"
+    base = Path(tempfile.gettempdir())
+    if len(str(base / name)) > MAX_RAY_TEMP_LEN:
+        base = Path("/tmp") if Path("/tmp").is_dir() else Path(os.path.realpath(os.sep))
+    return base / name
 
 
 def _require_ray() -> Any:

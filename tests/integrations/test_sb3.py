@@ -253,7 +253,7 @@ def test_spaces_the_map_cannot_hold(obs_space, act_space, match):
 @pytest.mark.parametrize(("kwargs", "match"), [
     (dict(optimize_memory_usage=True), "optimize_memory_usage"),
     (dict(n_envs=0), "n_envs"),
-    (dict(activation_treshold=0.5), "unknown GWRReplayBuffer keyword.*activation_treshold"),
+    (dict(activation_treshold=0.5), "unexpected keyword argument 'activation_treshold'.*activation_threshold"),
     (dict(activation_threshold=2.0), r"activation_threshold must be in \(0, 1\]"),
     (dict(sampling="fifo"), "sampling must be one of"),
 ])
@@ -420,7 +420,7 @@ def test_make_sb3_model_fifo_and_errors():
         make_sb3_model("sb3-ppo", ENV, {})
     with pytest.raises(ValueError, match="expl_noise"):
         make_sb3_model("td3", ENV, {}, expl_noise=-1)
-    with pytest.raises(ValueError, match="unknown GWRReplayBuffer keyword"):
+    with pytest.raises(ValueError, match="unexpected keyword argument 'capacity'"):
         make_sb3_model("td3", ENV, {"capacity": 10})
 
 

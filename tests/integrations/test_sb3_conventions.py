@@ -22,15 +22,21 @@ EXACT = dict(activation_threshold=1.0, habituation_threshold=1.0, context_depth=
 
 
 def test_an_unknown_keyword_is_a_type_error():
-    with pytest.raises(TypeError, match="unknown GWRReplayBuffer keyword.*activation_treshold"):
-        GWRReplayBuffer(100, OBS2, ACT1, activation_treshold=0.5)
+    # SB3's own test of a custom buffer matches Python's wording
+    with pytest.raises(TypeError, match=r"unexpected keyword argument 'wrong_keyword'"):
+        GWRReplayBuffer(100, OBS2, ACT1, wrong_keyword=0.5)
+    with pytest.raises(TypeError) as err:
+        GWRReplayBuffer(100, OBS2, ACT1, activation_treshold=0.5, zeta=1)
+    assert str(err.value).startswith(
+        "GWRReplayBuffer.__init__() got an unexpected keyword argument 'activation_treshold' "
+        "(and 'zeta'); the keywords it takes besides SB3's are activation_threshold, ")
     with pytest.raises(ValueError):  # as before: callers that caught a ValueError still do
         GWRReplayBuffer(100, OBS2, ACT1, capacity=10)
     assert issubclass(UnknownKeywordError, TypeError) and issubclass(UnknownKeywordError, ValueError)
 
 
 def test_an_unknown_keyword_through_sb3_is_a_type_error():
-    with pytest.raises(TypeError, match="unknown GWRReplayBuffer keyword.*capacity"):
+    with pytest.raises(TypeError, match=r"GWRReplayBuffer.__init__\(\) got an unexpected keyword argument 'capacity'"):
         TD3("MlpPolicy", "InvertedPendulum-v5", replay_buffer_class=GWRReplayBuffer,
             replay_buffer_kwargs=dict(capacity=10), device="cpu")
 

@@ -42,7 +42,7 @@ class Sweep:
     dry_run: Flag = False
     """List what would run, run nothing."""
     ray_temp_dir: Annotated[Path | None, tyro.conf.arg(
-        help=f"Ray's temp dir (at most {MAX_RAY_TEMP_LEN} characters; default /tmp/mr-ray-<hash>).")] = None
+        help=f"Ray's temp dir (at most {MAX_RAY_TEMP_LEN} characters; default $TMPDIR/mr-<hash>, or /tmp/mr-<hash> where that is too long).")] = None
     quiet: Flag = False
     """Less of Ray Tune's progress output."""
 

@@ -60,6 +60,13 @@ class UnknownKeywordError(TypeError, ValueError):
     buffers raise for one (SB3's tests expect it), and a ``ValueError``, as this buffer raised."""
 
 
+def unknown_keyword_message(cls: str, unknown: list[str], valid: tuple[str, ...]) -> str:
+    """Python's own wording for an unknown keyword (SB3's tests match it), then what is taken."""
+    more = f" (and {', '.join(map(repr, unknown[1:]))})" if len(unknown) > 1 else ""
+    return (f"{cls}.__init__() got an unexpected keyword argument {unknown[0]!r}{more}; "
+            f"the keywords it takes besides SB3's are {', '.join(valid)}")
+
+
 def _no_rows(name: str) -> property:
     def get(self: Any) -> Any:
         raise AttributeError(
@@ -118,8 +125,7 @@ class GWRReplayBuffer(ReplayBuffer):
             raise ValueError(f"n_envs must be a positive integer; got {n_envs!r}")
         unknown = sorted(set(gwr_kwargs) - set(GWR_KEYWORDS))
         if unknown:
-            raise UnknownKeywordError(f"unknown GWRReplayBuffer keyword(s) {', '.join(unknown)}; "
-                                      f"the GWR-R keywords are {', '.join(GWR_KEYWORDS)}")
+            raise UnknownKeywordError(unknown_keyword_message("GWRReplayBuffer", unknown, GWR_KEYWORDS))
         # BaseBuffer only: ReplayBuffer.__init__ would allocate buffer_size rows per field
         super(ReplayBuffer, self).__init__(buffer_size, observation_space, action_space,
                                            device, n_envs=int(n_envs))
