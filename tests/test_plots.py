@@ -141,6 +141,21 @@ def test_curves(out: Path) -> None:
     }  # fmt: skip
 
 
+def test_last_steps_mean_takes_the_evaluations_after_the_last_20k_steps_began() -> None:
+    assert plots.LAST_STEPS == 20_000
+    m = pd.DataFrame({"timestep": [0, 77_500, 80_000, 82_500, 100_000],
+                      "eval_return_mean": [100.0, 1.0, 2.0, 4.0, 8.0]})  # fmt: skip
+    assert plots.last_steps_mean(m, 100_000) == 6.0  # 82.5k and 100k; not the one at 80k
+    assert plots.last_steps_mean(m, 100_000, steps=20_001) == 14 / 3  # 80k too
+    assert plots.last_steps_mean(m, 110_000) == 8.0  # only 100k is after 90k
+    assert math.isnan(plots.last_steps_mean(m.iloc[:2], 100_000))
+    curves = m.rename(columns={"eval_return_mean": "return_mean"})
+    assert plots.last_steps_mean(curves, 100_000, column="return_mean") == 6.0
+    # a 100k-step run evaluated every 2,500 steps (41 evaluations): the 8 from 82.5k to 100k
+    run = pd.DataFrame({"timestep": range(0, 100_001, 2_500), "eval_return_mean": range(41)})
+    assert plots.last_steps_mean(run, 100_000) == (33 + 34 + 35 + 36 + 37 + 38 + 39 + 40) / 8 == 36.5
+
+
 def test_report_tables(out: Path) -> None:
     md = (out / "report.md").read_text()
     assert "Table 2: mean total runtime, InvertedPendulum-v5." in md

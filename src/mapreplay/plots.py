@@ -22,7 +22,8 @@ runs), groups them by environment and setting (:func:`mapreplay.results.setting_
   task columns (:mod:`mapreplay.plots_forgetting`), ``fig_batch_diversity`` from the
   ``batch_diversity`` column (:mod:`mapreplay.plots_diversity`).
 
-Standard deviations are over seeds, population form (``ddof=0``, as ``numpy.std``).
+Standard deviations are over seeds, population form (``ddof=0``, as ``numpy.std``). "The last
+20k steps" of the docs' tables is :func:`last_steps_mean`'s.
 """
 
 from __future__ import annotations
@@ -71,6 +72,8 @@ COMPARISON_COLORS = ("tab:red", "tab:orange", "tab:cyan", "tab:pink", "tab:brown
 LABEL_OFFSETS = ((4, 3, "left"), (4, -11, "left"), (-4, 3, "right"), (-4, -11, "right"),
                  (4, 12, "left"), (4, -20, "left"), (-4, 12, "right"), (-4, -20, "right"))  # fmt: skip
 Box = tuple[float, float, float, float]  # x0, y0, x1, y1 in display space
+# "the last 20k steps" of a run (docs/REPRODUCTION.md, docs/EQUAL_SIZE.md): :func:`last_steps_mean`
+LAST_STEPS = 20_000
 
 
 # ---------------------------------------------------------------------------------------------
@@ -159,6 +162,20 @@ def _sorted(df: pd.DataFrame, extra: Sequence[str] = ()) -> pd.DataFrame:
         axis=1,
     )
     return df.iloc[sorted(range(len(df)), key=lambda i: key.iloc[i])].reset_index(drop=True)
+
+
+def last_steps_mean(metrics: pd.DataFrame, max_timesteps: float, column: str = "eval_return_mean",
+                    steps: int = LAST_STEPS) -> float:
+    """The mean of ``column`` over a run's last ``steps`` steps (the docs' "last 20k steps"): over
+    the evaluations at timesteps strictly greater than ``max_timesteps - steps``, so the one at
+    ``max_timesteps - steps`` itself is not among them. For a 100k-step run evaluated every 2,500
+    steps, the 8 evaluations at 82.5k, 85k, ..., 100k (not the one at 80k). ``metrics``: a run's
+    ``metrics.csv`` as a table, or one setting's rows of ``curves.csv`` with ``column=
+    "return_mean"`` (the mean over seeds, when every seed reached every step). NaN when no
+    evaluation falls in the window."""
+    t = metrics["timestep"].to_numpy(dtype=float)
+    v = metrics[column].to_numpy(dtype=float)[t > max_timesteps - steps]
+    return float(v.mean()) if len(v) else math.nan
 
 
 def _std(x: pd.Series) -> float:
