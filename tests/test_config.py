@@ -58,7 +58,7 @@ def test_every_field_has_a_docstring_for_the_help():
         ({"eval_freq": 0}, "eval_freq must be a positive integer; got 0"),
         ({"batch_size": 0}, "batch_size must be a positive integer; got 0"),
         ({"seed": -3}, "seed must be a non-negative integer; got -3"),
-        ({"memory": "lru"}, "memory must be one of gwr, fifo, reservoir; got 'lru'"),
+        ({"memory": "lru"}, "memory must be one of gwr, fifo, reservoir, coverage; got 'lru'"),
         ({"agent": "sac"}, "agent must be one of ddpg, sb3-ddpg, sb3-td3, sb3-sac; got 'sac'"),
         ({"discount": 1.5}, "discount must be in [0, 1]; got 1.5"),
         ({"tau": 0.0}, "tau must be in (0, 1]; got 0.0"),

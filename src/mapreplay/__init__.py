@@ -3,6 +3,7 @@
 from mapreplay import envs as _envs
 from mapreplay.memory import (
     Batch,
+    CoverageReplay,
     FIFOReplay,
     GWRParams,
     GWRReplay,
@@ -20,6 +21,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Batch",
+    "CoverageReplay",
     "FIFOReplay",
     "GWRParams",
     "GWRReplay",

@@ -19,20 +19,23 @@ import tyro
 from mapreplay.memory.base import ReplayMemory
 from mapreplay.memory.params import GWR_KEYS, GWRParams
 
-MEMORIES = ("gwr", "fifo", "reservoir")
+MEMORIES = ("gwr", "fifo", "reservoir", "coverage")
+ROW_MEMORIES = ("fifo", "reservoir", "coverage")  # sized by capacity or capacity_bytes
+DEFAULT_CAPACITY = 1_000_000
 AGENTS = ("ddpg", "sb3-ddpg", "sb3-td3", "sb3-sac")  # sb3-*: Stable-Baselines3's, in this loop
 
 
 @dataclass
 class TrainConfig:
-    """Train a DDPG agent from a replay memory (GWR-R, the FIFO baseline or reservoir replay):
+    """Train a DDPG agent from a replay memory (GWR-R, the FIFO baseline, reservoir replay or the
+    coverage memory):
     Algorithm 1 of Hafez et al. 2023 with the settings of its Table 1."""
 
     # --- the task and the run ------------------------------------------------------------
     env: str = "InvertedPendulum-v5"
     """Gymnasium environment id (Box observations and actions)."""
-    memory: Literal["gwr", "fifo", "reservoir"] = "gwr"
-    """Replay memory: gwr (the map, GWR-R), fifo (the baseline) or reservoir (uniform over all steps)."""
+    memory: Literal["gwr", "fifo", "reservoir", "coverage"] = "gwr"
+    """Replay memory: gwr (the map, GWR-R), fifo (baseline), reservoir (uniform) or coverage (rows kept by a map)."""
     seed: int = 0
     """Seeds torch, numpy, the environment, its action space and the memory."""
     max_timesteps: int = 100_000
@@ -70,9 +73,17 @@ class TrainConfig:
     gwr: Annotated[GWRParams, tyro.conf.OmitArgPrefixes] = dataclasses.field(default_factory=GWRParams)
     """The GWR-R parameters (mapreplay.memory.params.GWRParams); flat in flags and config.json."""
 
-    # --- FIFO and reservoir -----------------------------------------------------------------
-    capacity: int = 1_000_000
-    """Capacity in transitions of the fifo and reservoir memories (not gwr)."""
+    # --- FIFO, reservoir and coverage ---------------------------------------------------------
+    capacity: int = DEFAULT_CAPACITY
+    """Capacity in transitions of the fifo, reservoir and coverage memories (not gwr)."""
+    capacity_bytes: int | str | None = None
+    """A byte budget instead (3.5MB, 512KiB: kB/MB/GB powers of 1000, KiB/MiB/GiB of 1024): the largest capacity that fits."""
+    storage_dtype: Literal["float32", "float16"] = "float32"
+    """States, next states and actions of fifo, reservoir and coverage rows: float32 or float16 (half the bytes)."""
+    coverage_sampling: Literal["row", "node"] = "row"
+    """coverage: sample rows uniformly (row), or a node uniformly and then one of its rows (node)."""
+    coverage_max_nodes: int | None = None
+    """coverage: the map's node limit (default capacity // 16)."""
 
     # --- output -----------------------------------------------------------------------------
     runs_dir: str = "runs"
@@ -133,6 +144,7 @@ class TrainConfig:
         _nonneg_int("checkpoint_every", self.checkpoint_every)
         _positive_int("torch_threads", self.torch_threads)
         _positive_int("capacity", self.capacity)
+        _check_row_memory(self)
         _check_switch_at(self.env, self.switch_at)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer; got {self.seed!r}")
@@ -162,7 +174,9 @@ class TrainConfig:
         if run_name is not None and (not run_name or "/" in run_name or run_name in (".", "..")):
             raise ValueError(f"run_name must be a plain folder name; got {self.run_name!r}")
         if check_env:
-            env_spaces(self.env)
+            dims = env_spaces(self.env)
+            if self.memory in ROW_MEMORIES:  # a budget too small for one row of this task's shapes
+                make_memory(self, *dims)
         return self
 
 
@@ -234,6 +248,36 @@ def _in_range(name: str, value: Any, low: float, high: float, low_open: bool = F
         raise ValueError(f"{name} must be in {lo}{low:g}, {hi}; got {value!r}")
 
 
+def _check_row_memory(cfg: TrainConfig) -> None:
+    """The row memories' settings: a budget for a row memory only, not beside a capacity; the
+    budget's units; the storage dtype and the coverage settings (judged by the memory itself)."""
+    from mapreplay.memory.budget import parse_bytes
+    from mapreplay.memory.checks import check_storage_dtype
+
+    if cfg.capacity_bytes is not None:
+        parse_bytes(cfg.capacity_bytes)
+        if cfg.memory not in ROW_MEMORIES:
+            raise ValueError(f"capacity_bytes sizes the {', '.join(ROW_MEMORIES)} memories; memory {cfg.memory!r} "
+                             "grows with its thresholds (for a map of a given size, set activation_threshold)")  # fmt: skip
+        if cfg.capacity != DEFAULT_CAPACITY:
+            raise ValueError(f"give capacity or capacity_bytes, not both; got capacity={cfg.capacity!r} and "
+                             f"capacity_bytes={cfg.capacity_bytes!r}")  # fmt: skip
+    check_storage_dtype(cfg.storage_dtype)
+    if cfg.coverage_sampling not in ("row", "node"):
+        raise ValueError(f"coverage_sampling must be row or node; got {cfg.coverage_sampling!r}")
+    if cfg.coverage_max_nodes is not None:
+        _positive_int("coverage_max_nodes", cfg.coverage_max_nodes)
+    if cfg.memory in ROW_MEMORIES:
+        make_memory(cfg, 1, 1)  # the memory judges the rest (a budget too small for one row, say)
+
+
+def memory_capacity(cfg: TrainConfig) -> tuple[int | None, int | str | None]:
+    """``(capacity, capacity_bytes)`` as the row memories take them: one of the two."""
+    if cfg.capacity_bytes is not None:
+        return None, cfg.capacity_bytes
+    return cfg.capacity, None
+
+
 def _check_switch_at(env: str, switch_at: Any) -> None:
     if switch_at is None:
         return
@@ -298,12 +342,19 @@ def make_memory(cfg: TrainConfig, state_dim: int, action_dim: int) -> ReplayMemo
         from mapreplay.memory import GWRReplay
 
         return GWRReplay(state_dim, action_dim, seed=cfg.seed, **cfg.gwr_kwargs())
+    capacity, budget = memory_capacity(cfg)
+    rows: dict[str, Any] = {"capacity": capacity, "capacity_bytes": budget, "storage_dtype": cfg.storage_dtype}
     if cfg.memory == "fifo":
         from mapreplay.memory import FIFOReplay
 
-        return FIFOReplay(state_dim, action_dim, capacity=cfg.capacity, seed=cfg.seed)
+        return FIFOReplay(state_dim, action_dim, seed=cfg.seed, **rows)
     if cfg.memory == "reservoir":
         from mapreplay.memory import ReservoirReplay
 
-        return ReservoirReplay(state_dim, action_dim, capacity=cfg.capacity, seed=cfg.seed)
+        return ReservoirReplay(state_dim, action_dim, seed=cfg.seed, **rows)
+    if cfg.memory == "coverage":
+        from mapreplay.memory import CoverageReplay
+
+        return CoverageReplay(state_dim, action_dim, seed=cfg.seed, sampling=cfg.coverage_sampling,
+                              max_nodes=cfg.coverage_max_nodes, **rows)  # fmt: skip
     raise ValueError(f"memory must be one of {', '.join(MEMORIES)}; got {cfg.memory!r}")

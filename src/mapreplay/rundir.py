@@ -95,14 +95,25 @@ PLUMBING = frozenset({
 })  # fmt: skip
 
 
+# settings of the coverage memory only, and of the row memories only (GWR-R ignores them)
+COVERAGE_KEYS = frozenset({"coverage_sampling", "coverage_max_nodes"})
+ROW_KEYS = frozenset({"capacity_bytes", "storage_dtype"})
+
+
 def changes_results(key: str, config: Mapping[str, Any]) -> bool:
     """Whether the setting ``key`` of the flat run config ``config`` changes what the run
     computes: every setting but :data:`PLUMBING`, and for a memory other than GWR-R, every one
-    but the GWR-R keywords (:data:`~mapreplay.memory.params.GWR_KEYS`), which it ignores. The
-    seed changes results (two seeds of one setting are two runs)."""
+    but the GWR-R keywords (:data:`~mapreplay.memory.params.GWR_KEYS`), which it ignores; the
+    coverage settings only for the coverage memory, the row settings (budget, storage dtype) not
+    for GWR-R. The seed changes results (two seeds of one setting are two runs)."""
     if key in PLUMBING:
         return False
-    return not (key in GWR_KEYS and config.get("memory", "gwr") != "gwr")
+    memory = config.get("memory", "gwr")
+    if key in COVERAGE_KEYS:
+        return memory == "coverage"
+    if key in ROW_KEYS:
+        return memory != "gwr"
+    return not (key in GWR_KEYS and memory != "gwr")
 
 
 def result_settings(config: Mapping[str, Any]) -> dict[str, Any]:
@@ -268,7 +279,8 @@ def read_json_file(path: Path) -> dict[str, Any]:
 # Settings added after runs were recorded without them, with the value the code that wrote those
 # runs used: an old run is the same setting as a new one that names that value.
 WRITTEN_BEFORE = {"context_dtype": "float32", "switch_at": None, "variant": "paper",
-                  "flush_denormals": False}  # fmt: skip
+                  "flush_denormals": False, "capacity_bytes": None, "storage_dtype": "float32",
+                  "coverage_sampling": "row", "coverage_max_nodes": None}  # fmt: skip
 
 
 def run_config(data: dict[str, Any]) -> dict[str, Any]:

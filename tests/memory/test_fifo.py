@@ -259,9 +259,9 @@ def test_unknown_format_version_is_refused(tmp_path):
     p = tmp_path / "f.npz"
     FIFOReplay(2, 1).save(p)
     with np.load(p) as f:
-        assert json.loads(str(f["meta"]))["version"] == 2
+        assert json.loads(str(f["meta"]))["version"] == 3
     rewrite(p, lambda m: m.update(version=99))
-    with pytest.raises(MemoryFileError, match="format version 99.*versions 1 to 2"):
+    with pytest.raises(MemoryFileError, match="format version 99.*versions 1 to 3"):
         FIFOReplay.load(p)
 
 

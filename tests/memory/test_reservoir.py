@@ -78,8 +78,8 @@ def test_inclusion_probability_is_capacity_over_seen():
 
 
 def test_capacity_is_required():
-    with pytest.raises(TypeError, match="capacity"):
-        ReservoirReplay(3, 2)  # type: ignore[call-arg]
+    with pytest.raises(ValueError, match=r"give capacity \(rows\) or capacity_bytes"):
+        ReservoirReplay(3, 2)
     with pytest.raises(ValueError, match="capacity must be a positive integer; got 0"):
         ReservoirReplay(3, 2, 0)
 
@@ -170,7 +170,7 @@ def test_save_load_continues_identically(tmp_path):
         meta = json.loads(str(f["meta"]))
         assert (meta["kind"], meta["version"], meta["seen"], meta["size"]) == (
             "mapreplay.ReservoirReplay",
-            2,
+            3,
             11,
             4,
         )
@@ -199,8 +199,8 @@ def rewrite_meta(path, **change):
 @pytest.mark.parametrize(
     "change, message",
     [
-        (dict(version=99), "format version 99.*versions 1 to 2"),
-        (dict(version=1), "format version 1; only version 2 exists"),
+        (dict(version=99), "format version 99.*versions 1 to 3"),
+        (dict(version=1), "format version 1; only versions 2 and 3 exist"),
         (dict(seen=3), "size 4 does not fit 3 transitions seen and capacity 4"),
         (dict(seen=2.5), "must be integers"),
         (dict(kind="mapreplay.FIFOReplay"), "expected a 'mapreplay.ReservoirReplay'"),

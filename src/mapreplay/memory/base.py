@@ -19,11 +19,12 @@ import numpy as np
 from numpy.lib import format as npformat
 
 from mapreplay.memory.checks import (  # noqa: F401  (re-exported: older imports name them here)
+    FLOAT16_MAX,
     FLOAT32_MAX,
     MAX_BATCH,
     MAX_CHAIN,
     MAX_DIM,
-    _integer,
+    is_integer,
     check_batch_size,
     check_capacity,
     check_chain,
@@ -169,7 +170,7 @@ def _json(text: str) -> Any:
 def header_int(meta: dict[str, Any], key: str, low: int = 0, high: int = 2**31 - 1) -> int:
     """The header's integer ``key``, in ``[low, high]``; ``ValueError`` naming it otherwise."""
     value = meta.get(key)
-    if not _integer(value) or not low <= value <= high:
+    if not is_integer(value) or not low <= value <= high:
         raise ValueError(f"header field {key!r} must be an integer from {low} to {high}; got {value!r}")
     return int(value)
 

@@ -11,6 +11,8 @@ import numba
 import numpy as np
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)  # 3.4e38: memories store float32
+FLOAT16_MAX = 65504.0  # the largest float16; storage_dtype="float16" rows refuse values beyond it
+STORAGE_DTYPES = ("float32", "float16")  # what the row memories store states and actions in
 MAX_DIM = 2**16  # state_dim and action_dim: a memory of vectors (a first allocation stays < 1 GiB)
 MAX_BATCH = 2**20  # transitions a sample() call returns (1,048,576; sample more in several calls)
 MAX_CHAIN = 2**63 - 1  # chain ids are saved as int64 (chain_id)
@@ -128,12 +130,12 @@ def check_done(value: Any) -> float:
     return out
 
 
-def _integer(value: Any) -> TypeGuard[int | np.integer]:
+def is_integer(value: Any) -> TypeGuard[int | np.integer]:
     return not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, np.integer))
 
 
 def check_batch_size(batch_size: Any) -> int:
-    if not _integer(batch_size) or batch_size < 1:
+    if not is_integer(batch_size) or batch_size < 1:
         raise ValueError(f"batch_size must be a positive integer; got {batch_size!r}")
     if batch_size > MAX_BATCH:
         raise ValueError(
@@ -144,7 +146,7 @@ def check_batch_size(batch_size: Any) -> int:
 
 
 def check_dim(name: str, value: Any) -> int:
-    if not _integer(value) or value < 1:
+    if not is_integer(value) or value < 1:
         raise ValueError(f"{name} must be a positive integer; got {value!r}")
     if value > MAX_DIM:
         raise ValueError(f"{name} must be at most {MAX_DIM:,} (2**16); got {value!r}")
@@ -153,7 +155,7 @@ def check_dim(name: str, value: Any) -> int:
 
 def check_capacity(value: Any) -> int:
     """A row capacity: a positive integer below 2**62 (row numbers are saved as int64)."""
-    if not _integer(value) or value < 1:
+    if not is_integer(value) or value < 1:
         raise ValueError(f"capacity must be a positive integer; got {value!r}")
     if value >= 2**62:
         raise ValueError(f"capacity must be below 2**62; got {value!r}")
@@ -162,6 +164,22 @@ def check_capacity(value: Any) -> int:
 
 def check_chain(chain: Any) -> int:
     """A chain id: an integer in [0, 2**63 - 1], what a memory file's int64 ``chain_id`` holds."""
-    if not _integer(chain) or not 0 <= chain <= MAX_CHAIN:
+    if not is_integer(chain) or not 0 <= chain <= MAX_CHAIN:
         raise ValueError(f"chain must be an integer from 0 to 2**63 - 1 (saved as int64); got {chain!r}")
     return int(chain)
+
+
+def check_storage_dtype(value: Any) -> np.dtype:
+    """``storage_dtype``: ``"float32"`` (the default) or ``"float16"`` (half the bytes of states,
+    next states and actions; rewards and dones stay as they are)."""
+    if not isinstance(value, str) or value not in STORAGE_DTYPES:
+        raise ValueError(f"storage_dtype must be one of {', '.join(STORAGE_DTYPES)}; got {value!r}")
+    return np.dtype(value)
+
+
+def row_limit(dtype: np.dtype) -> tuple[float | None, str]:
+    """The bound ``check_vector`` applies to a row memory's states and actions in ``dtype``, and
+    why (None: float32's own range, which every finite float32 is within)."""
+    if dtype == np.float16:
+        return FLOAT16_MAX, ", the largest float16 (storage_dtype='float16'); scale the values or store float32"
+    return None, ""

@@ -3,7 +3,9 @@ first out past ``capacity`` rows. Storage grows by :data:`base.GROWTH` up to ``c
 ``nbytes`` is what the buffer really holds rather than a 1M-row allocation on the first step.
 
 ``compact=True`` stores each state once (:class:`rows.ChainedRows`), like Stable-Baselines3's
-``optimize_memory_usage`` but exact at episode ends: it samples the same batches, bit for bit."""
+``optimize_memory_usage`` but exact at episode ends: it samples the same batches, bit for bit.
+``capacity_bytes=`` sizes it from a byte budget, ``storage_dtype="float16"`` halves its states
+and actions (:mod:`~mapreplay.memory.row_memory`)."""
 
 from __future__ import annotations
 
@@ -12,52 +14,55 @@ from typing import Any
 
 import numpy as np
 
-from mapreplay.memory.base import (
-    Batch,
-    MemoryFileError,
-    check_batch_size,
-    check_capacity,
-    check_chain,
-    check_dim,
-    check_done,
-    check_format_version,
-    check_reward,
-    check_vector,
-    open_npz,
-    rng_from_json,
-    rng_state_json,
-    save_npz_atomic,
-)
+from mapreplay.memory.base import MemoryFile, MemoryFileError
+from mapreplay.memory.row_memory import RowMemory, header_ints
 from mapreplay.memory.rows import ChainedRows, Rows
 
-FORMAT_VERSION = 2  # 2: the "compact" layout; version 1 (plain rows only) still loads
+# 2: the "compact" layout; 3: storage_dtype and capacity_bytes. Versions 1 (plain rows only) and 2
+# still load, as float32
+FORMAT_VERSION = 3
+DEFAULT_CAPACITY = 1_000_000
 
 
-class FIFOReplay:
-    """Uniform replay over the last ``capacity`` transitions."""
+class FIFOReplay(RowMemory):
+    """Uniform replay over the last ``capacity`` transitions (or as many as ``capacity_bytes``
+    holds)."""
 
     KIND = "mapreplay.FIFOReplay"
+    FORMAT_VERSION = FORMAT_VERSION
+    DTYPE_SINCE = 3
 
     def __init__(
         self,
         state_dim: int,
         action_dim: int,
-        capacity: int = 1_000_000,
+        capacity: int | None = None,
         seed: int | None = 0,
         *,
         compact: bool = False,
+        capacity_bytes: int | str | None = None,
+        storage_dtype: str = "float32",
     ):
-        self.state_dim = check_dim("state_dim", state_dim)
-        self.action_dim = check_dim("action_dim", action_dim)
-        self.capacity = check_capacity(capacity)
         if not isinstance(compact, bool):
             raise ValueError(f"compact must be True or False; got {compact!r}")
         self.compact = compact
-        self.rng = np.random.default_rng(seed)
+        self._setup(state_dim, action_dim, capacity, capacity_bytes, seed, storage_dtype, DEFAULT_CAPACITY,
+                    compact=compact)  # fmt: skip
         self.ptr = 0  # next row to write
         self.size = 0  # rows in use
         store = ChainedRows if compact else Rows
-        self.rows: Rows | ChainedRows = store(self.state_dim, self.action_dim, self.capacity)
+        self.rows = store(self.state_dim, self.action_dim, self.capacity, dtype=self.dtype)
+
+    @classmethod
+    def full_nbytes(cls, state_dim: int, action_dim: int, capacity: int, storage_dtype: str = "float32",
+                    compact: bool = False, **layout: Any) -> int:  # fmt: skip
+        """The most a buffer of ``capacity`` rows holds: full, and compact's side table at one entry
+        a row (its size depends on the episodes; a budget counts the largest)."""
+        store = ChainedRows if compact else Rows
+        return store.full_nbytes(state_dim, action_dim, capacity, np.dtype(storage_dtype))
+
+    def full_nbytes_now(self) -> int:
+        return self.full_nbytes(self.state_dim, self.action_dim, self.capacity, self.storage_dtype, self.compact)
 
     # the plain layout's arrays (allocated rows, used or not), as before the row stores
     @property
@@ -86,43 +91,13 @@ class FIFOReplay:
 
     def add(self, state: Any, action: Any, next_state: Any, reward: float, done: float) -> None:
         """Store one transition; ``done`` is ``terminated`` (bootstrapping stops)."""
-        s = check_vector("state", state, self.state_dim)
-        a = check_vector("action", action, self.action_dim)
-        s2 = check_vector("next_state", next_state, self.state_dim)
-        r = check_reward(reward)
-        d = 1.0 if check_done(done) else 0.0  # -0.0 too becomes 0.0: both layouts give the same bits
+        s, a, s2, r, d = self._transition(state, action, next_state, reward, done)
         self.rows.put(self.ptr, s, a, s2, r, d, self.size)
         self.ptr = (self.ptr + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def end_chain(self, chain: int = 0) -> None:
-        """An episode ended (the loop says so to every memory): rows keep no chain, so nothing
-        changes; ``chain`` is checked as the map checks it."""
-        check_chain(chain)
-
-    def sample(self, batch_size: int) -> Batch:
-        """``batch_size`` rows drawn uniformly with replacement."""
-        batch_size = check_batch_size(batch_size)
-        if self.size == 0:
-            raise ValueError("cannot sample from an empty FIFOReplay: add at least one transition first")
-        return self.rows.gather(self.rng.integers(0, self.size, size=batch_size))
-
     def __len__(self) -> int:
         return self.size
-
-    @classmethod
-    def rows_for_bytes(cls, state_dim: int, action_dim: int, nbytes: int) -> int:
-        """The capacity whose buffer, holding that many rows, has an ``nbytes`` as close as
-        possible to ``nbytes`` without exceeding it (``capacity = "match-bytes:..."`` in a
-        sweep). The compact layout's side table grows with the episode ends it meets, so
-        no byte count gives its rows exactly: this is the plain layout's (``compact=False``)."""
-        return Rows.rows_for_bytes(check_dim("state_dim", state_dim), check_dim("action_dim", action_dim),
-                                   nbytes)  # fmt: skip
-
-    @property
-    def nbytes(self) -> int:
-        """Bytes held by the buffer's arrays (allocated rows, used or not)."""
-        return self.rows.nbytes
 
     def memory_report(self) -> dict[str, int]:
         """``nbytes`` by part: each field of the rows in use, then ``"unused capacity"``
@@ -132,42 +107,22 @@ class FIFOReplay:
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the rows in use, the ring position and the generator state to ``path``."""
-        meta: dict[str, Any] = {
-            "kind": self.KIND,
-            "version": FORMAT_VERSION,
-            "state_dim": self.state_dim,
-            "action_dim": self.action_dim,
-            "capacity": self.capacity,
-            "compact": self.compact,
-            "ptr": self.ptr,
-            "size": self.size,
-            "rng": rng_state_json(self.rng),
-        }
+        meta: dict[str, Any] = {"compact": self.compact, "ptr": self.ptr, "size": self.size}
         if isinstance(self.rows, ChainedRows):
             meta["side_slots"] = self.rows.slots  # allocated entries, so nbytes survives a load
-        save_npz_atomic(path, meta, self.rows.to_arrays(self.size))
+        self._save(path, meta, self.rows.to_arrays(self.size))
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> FIFOReplay:
-        """A buffer saved by :meth:`save` (format 2) or by mapreplay before the compact layout
-        (format 1, plain rows), continuing exactly where it was."""
-        with open_npz(path, cls.KIND) as f:
-            return cls._load(path, f)
-
-    @classmethod
-    def _load(cls, path: Any, f: Any) -> FIFOReplay:
+    def _load(cls, path: Any, f: MemoryFile) -> FIFOReplay:
         meta = f.meta
-        version = check_format_version(path, meta, cls.KIND, FORMAT_VERSION)
+        compact = meta.get("compact", False) if meta.get("version") in (2, 3) else False
+        if not isinstance(compact, bool):
+            raise MemoryFileError(f"{str(path)!r} has an invalid FIFOReplay header (compact must be true or "
+                                  f"false, not {compact!r})")  # fmt: skip
+        mem, _ = cls._header(path, meta, compact=compact)
         try:
-            compact = meta.get("compact", False) if version >= 2 else False
-            if not isinstance(compact, bool):
-                raise ValueError(f"compact must be true or false, not {compact!r}")
-            mem = cls(meta.get("state_dim"), meta.get("action_dim"), meta.get("capacity"), compact=compact)
-            size, ptr = meta.get("size"), meta.get("ptr")
-            if not all(isinstance(x, int) and not isinstance(x, bool) for x in (size, ptr)):
-                raise ValueError(f"size and ptr must be integers, not {size!r} and {ptr!r}")
-            rng = rng_from_json(meta.get("rng"))
-        except (KeyError, TypeError, ValueError) as exc:
+            size, ptr = header_ints(meta, "size", "ptr")
+        except ValueError as exc:
             raise MemoryFileError(f"{str(path)!r} has an invalid FIFOReplay header ({exc})") from exc
         cap = mem.capacity
         if not 0 <= size <= cap or not 0 <= ptr < cap or (size < cap and ptr != size):
@@ -177,8 +132,8 @@ class FIFOReplay:
             )
         d, a = mem.state_dim, mem.action_dim
         if compact:
-            mem.rows = ChainedRows.from_file(f, d, a, cap, size, ptr, meta.get("side_slots"))
+            mem.rows = ChainedRows.from_file(f, d, a, cap, size, ptr, meta.get("side_slots"), mem.dtype)
         else:
-            mem.rows = Rows.from_file(f, d, a, cap, size)
-        mem.size, mem.ptr, mem.rng = size, ptr, rng
+            mem.rows = Rows.from_file(f, d, a, cap, size, mem.dtype)
+        mem.size, mem.ptr = size, ptr
         return mem

@@ -134,6 +134,8 @@ class GWRReplay:
         self._chains = Chains(self.K, self.state_dim)  # the temporal streams, by chain id
         self._nearest = 0  # the cell nearest the last input (where a node inserted for it goes)
         self._nodes_cache: tuple | None = None
+        self.reserved: tuple[int, int, int] | None = None  # (nodes, edge records, cells): reserve()
+        self.last_bmus: tuple[int, int, float] = (-1, -1, math.inf)  # the last input's b, s, dist_b
         # Algorithm 2 line 1: start with two random nodes (uniform [0, 1)^d, as the authors' code)
         for _ in range(2):
             self._new_node(
@@ -264,6 +266,53 @@ class GWRReplay:
         )  # fmt: skip
         return report
 
+    # =========================================================================================
+    # the map as an index of states (mapreplay.memory.coverage): fixed bytes, no transitions
+
+    def reserve(self, nodes: int, edge_records: int, cells: int) -> None:
+        """Allocate every structure once, at a fixed size, and keep it: ``nodes`` nodes,
+        ``edge_records`` neighbourhood edges and ``cells`` search cells. Past them nothing grows:
+        more nodes are refused (the caller removes some first: :meth:`remove_node`), a new edge
+        with every record live takes the oldest edge's place, and a full search cell is not split
+        (the search stays exact). So ``nbytes`` is fixed from here on, as a byte budget needs."""
+        for name, value, low in (("nodes", nodes, self.n), ("edge_records", edge_records, 16), ("cells", cells, 1)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value < 2**31:
+                raise ValueError(f"{name} must be an integer from {low} to 2**31 - 1; got {value!r}")
+        nodes = max(int(nodes), self.nodes.capacity)  # (a new map has FIRST_CAPACITY already)
+        if nodes != self.nodes.capacity:
+            self._grow_nodes(nodes, exact=True)
+        self.neighbours.reserve_records(int(edge_records))
+        self.cells.reserve_cells(int(cells))
+        self.reserved = (int(nodes), int(edge_records), int(cells))
+
+    def learn(self, state: np.ndarray) -> int:
+        """Input one float32 state (checked by the caller) with no temporal edge, as Algorithm 2
+        inputs an episode's first state; returns its node: the BMU, moved toward it, or the node
+        inserted for it. A reserved map at its node limit refuses to insert (``RuntimeError``)."""
+        ch = self._chains.stream(0)
+        self._input(state, ch, None)
+        return ch.prev
+
+    def nearest(self, j: int) -> tuple[int, float]:
+        """The node nearest node ``j`` (other than ``j``; Gamma-GWR distance of its position and
+        contexts, exact: the BMU search) and its distance."""
+        nodes = self.nodes
+        target = np.concatenate([nodes.w[j][None], nodes.ctx[j].astype(np.float32)])
+        b, s, dist = self._bmus(target)
+        if b != j:  # another node at distance 0 (ties go to the lower index)
+            return b, dist
+        return s, float(self._dist(target, [s])[0])
+
+    def remove_node(self, r: int) -> int:
+        """Remove node ``r`` with its neighbourhood and temporal edges; the last node takes its
+        index (swap-removal). Returns the index the last node had."""
+        if not 0 <= r < self.n:
+            raise ValueError(f"node {r} does not exist (the map has {self.n})")
+        self.neighbours.disconnect_all(r)
+        last = self.n - 1
+        self._remove_node(r)
+        return last
+
     @property
     def positions(self) -> np.ndarray:
         """Read-only view of the node positions ``w`` (N, d)."""
@@ -287,6 +336,7 @@ class GWRReplay:
         C = ch.context
         target = np.concatenate([x[None], C])  # (K+1, d): what w_j, c_{j,1..K} are measured against
         b, s, dist_b = self._bmus(target)  # line 5
+        self.last_bmus = (b, s, dist_b)  # (what learn() callers read)
         activation = math.exp(-dist_b)  # a_b = exp(-dist)
         h_b = float(self.nodes.h[b])
         habituated = h_b < self.h_T if self.params["strict_habituation"] else h_b <= self.h_T
@@ -390,8 +440,10 @@ class GWRReplay:
     # =========================================================================================
     # node storage
 
-    def _grow_nodes(self, need: int) -> None:
-        new = self.nodes.grow(need)
+    def _grow_nodes(self, need: int, exact: bool = False) -> None:
+        if self.reserved is not None and need > self.reserved[0]:
+            raise RuntimeError(f"the map's {self.reserved[0]} reserved nodes are all in use: remove one first")
+        new = self.nodes.grow(need, exact)
         self.cells.grow_nodes(new)
         self.temporal.grow_nodes(new)
         self.neighbours.grow_nodes(new)

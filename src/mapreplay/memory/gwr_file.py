@@ -34,6 +34,7 @@ from mapreplay.memory.base import (
     rng_state_json,
     save_npz_atomic,
 )
+from mapreplay.memory.checks import FLOAT16_MAX
 from mapreplay.memory.edges import SlabGraph
 from mapreplay.memory.neighbours import NeighbourEdges
 from mapreplay.memory.nodes import FIRST_CAPACITY, NodeTable, file_spec, node_columns
@@ -45,11 +46,17 @@ if TYPE_CHECKING:
 
 FORMAT_VERSION = 2  # 1: positions and contexts in one float32 table, slab neighbour edges
 STORED_LIMIT = 1.5e38  # a loaded map's stored values: any difference of two stays below 3.4e38
-FLOAT16_MAX = 65504.0  # a float16 map's positions and chain contexts feed its float16 contexts
 
 
 def save(mem: GWRReplay, path: str | os.PathLike[str]) -> None:
     """Write ``mem`` atomically to ``path`` (.npz), format :data:`FORMAT_VERSION`."""
+    meta, arrays = state(mem)
+    save_npz_atomic(path, meta, arrays)
+
+
+def state(mem: GWRReplay) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The header and the arrays of ``mem``'s file (another memory's file may hold them: the
+    coverage memory's map)."""
     n = mem.n
     arrays = mem.nodes.state(n)
     arrays.update(mem.sampler.state())
@@ -70,7 +77,9 @@ def save(mem: GWRReplay, path: str | os.PathLike[str]) -> None:
         "trans_capacity": mem.sampler.index_capacity,
         "rng": rng_state_json(mem.rng),
     }
-    save_npz_atomic(path, meta, arrays)
+    if mem.reserved is not None:
+        meta["reserved"] = list(mem.reserved)
+    return meta, arrays
 
 
 def load(cls: type[GWRReplay], path: str | os.PathLike[str]) -> GWRReplay:
@@ -79,8 +88,12 @@ def load(cls: type[GWRReplay], path: str | os.PathLike[str]) -> GWRReplay:
         return _load(cls, path, f)
 
 
-def _load(cls: type[GWRReplay], path: Any, f: MemoryFile) -> GWRReplay:
-    meta = f.meta
+def _load(cls: type[GWRReplay], path: Any, f: MemoryFile, meta: dict[str, Any] | None = None,
+          reserved: tuple[int, int, int] | None = None) -> GWRReplay:  # fmt: skip
+    """The map in ``f``, whose header is ``meta`` (the file's own by default); ``reserved``: the
+    fixed capacities it must have been saved with (:meth:`GWRReplay.reserve`), which replace
+    the growth policy's bounds."""
+    meta = f.meta if meta is None else meta
     version = check_format_version(path, meta, "GWRReplay", FORMAT_VERSION)
     # -- the header -------------------------------------------------------------------------
     try:
@@ -138,8 +151,11 @@ def _load(cls: type[GWRReplay], path: Any, f: MemoryFile) -> GWRReplay:
     # the file's size; the memory's own arrays are allocated only below, once bounded
     arrays = dict(f.read({k: v[0] for k, v in spec.items()}, {k: v[1] for k, v in spec.items()}))
     try:
-        node_cap, trans_cap = _capacities(path, arrays, version, n, n_trans, node_cap, trans_cap,
-                                          per_transition, removal)  # fmt: skip
+        if reserved is not None:
+            node_cap, trans_cap = _reserved_capacities(path, arrays, version, n, node_cap, trans_cap, reserved)
+        else:
+            node_cap, trans_cap = _capacities(path, arrays, version, n, n_trans, node_cap, trans_cap,
+                                              per_transition, removal)  # fmt: skip
         _check_values(path, arrays, ctx_dtype)
         mem = cls(d, A, **params)
         mem.nodes = NodeTable(mem.nodes.columns, node_cap)
@@ -178,6 +194,8 @@ def _load(cls: type[GWRReplay], path: Any, f: MemoryFile) -> GWRReplay:
                 raise ValueError("the search cells' radii do not cover their members")
         mem._chains.restore(arrays, n)
         mem.rng = rng
+        if reserved is not None:
+            mem.reserve(*reserved)  # (allocated at these sizes above: this sets the limits)
     except (ValueError, IndexError) as exc:
         if isinstance(exc, MemoryFileError):
             raise
@@ -270,6 +288,28 @@ def _capacities(
     cells = bounded("array 'cell_capacity'", int(arrays["cell_capacity"]), max(k, 1), capacity_bound(4, k),
                     False, "search cells")  # fmt: skip
     arrays["cell_capacity"] = np.array(cells, np.int64)
+    return node_cap, trans_cap
+
+
+def _reserved_capacities(
+    path: Any, arrays: dict[str, np.ndarray], version: int, n: int, node_cap: int, trans_cap: int,
+    reserved: tuple[int, int, int],
+) -> tuple[int, int]:  # fmt: skip
+    """A reserved map's capacities: exactly the reserved ones, holding what the file holds."""
+    nodes, records, cells = reserved
+    problem = None
+    if version < 2:
+        problem = "a reserved map is of format 2 or later"
+    elif node_cap != nodes or not n <= nodes:
+        problem = f"node_capacity {node_cap} with {n} nodes is not the reserved {nodes}"
+    elif int(arrays["nb_meta"][0]) != records or len(arrays["nb_age"]) > records:
+        problem = f"the edge records do not fit the reserved {records}"
+    elif int(arrays["cell_capacity"]) != cells or len(arrays["cell_head"]) > cells:
+        problem = f"the search cells do not fit the reserved {cells}"
+    elif trans_cap != 0 or len(arrays["t_nbr"]) != 0 or int(arrays["t_arena"]) != 16:
+        problem = "a reserved map links no transitions (trans_capacity 0, an empty arena of 16 slots)"
+    if problem:
+        raise MemoryFileError(f"{str(path)!r}: {problem}")
     return node_cap, trans_cap
 
 

@@ -117,6 +117,9 @@ class NeighbourEdges:
         # n_free: free records; count: live edges
         self.meta = np.array([0, -1, 0, 0], np.int64)
         self._buf = np.empty(16, np.int64)  # neighbour ids handed back by the kernels
+        # None: the records grow as needed; a number: they never grow past it, and a new edge
+        # when all are live first drops the oldest (a map with a fixed byte budget: reserve())
+        self.max_records: int | None = None
 
     used = property(lambda self: int(self.meta[_USED]))
     free = property(lambda self: int(self.meta[_FREE]))
@@ -165,10 +168,29 @@ class NeighbourEdges:
 
     # -- updates -----------------------------------------------------------------------------
     def connect(self, i: int, j: int) -> None:
-        """Create the edge ``i - j`` at age 0, or reset its age to 0 if it exists."""
+        """Create the edge ``i - j`` at age 0, or reset its age to 0 if it exists. At
+        :attr:`max_records` live edges, a new one first takes the place of the oldest."""
         if self.meta[_FREE] < 0 and self.meta[_USED] == len(self.age):
-            self._grow_records()
+            if self.max_records is None or len(self.age) < self.max_records:
+                self._grow_records()
+            elif self._find(i, j) < 0:
+                self._drop_oldest()
         _connect(self.head, self.ends, self.nxt, self.age, self.meta, i, j)
+
+    def _drop_oldest(self) -> None:
+        """Unlink the live edge of the greatest age (of those, the lowest record)."""
+        used = self.used
+        live = self.ends[:used, 0] >= 0
+        e = int(np.argmax(np.where(live, self.age[:used], -1)))
+        _unlink(self.head, self.ends, self.nxt, self.meta, e)
+
+    def reserve_records(self, capacity: int) -> None:
+        """Allocate exactly ``capacity`` records (at least those handed out) and never grow past."""
+        if capacity < self.used:
+            raise ValueError(f"cannot reserve {capacity} edge records: {self.used} are in use")
+        if capacity != len(self.age):
+            self._grow_records(capacity)
+        self.max_records = capacity
 
     def disconnect(self, i: int, j: int) -> bool:
         """Remove the edge ``i - j``; False if there was none."""
@@ -204,8 +226,8 @@ class NeighbourEdges:
         self.head[new] = self.head[old]
         self.head[old] = -1
 
-    def _grow_records(self) -> None:
-        cap = grown(len(self.age), self.used + 1)
+    def _grow_records(self, cap: int | None = None) -> None:
+        cap = grown(len(self.age), self.used + 1) if cap is None else cap
         for name, fill in (("ends", 0), ("nxt", -1), ("age", 0)):
             old = getattr(self, name)
             new = np.full((cap, *old.shape[1:]), fill, old.dtype)

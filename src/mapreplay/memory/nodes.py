@@ -85,9 +85,10 @@ class NodeTable:
     def arrays(self) -> dict[str, np.ndarray]:
         return {c.name: getattr(self, c.name) for c in self.columns}
 
-    def grow(self, need: int) -> int:
-        """Grow every column to hold ``need`` rows (rows kept); the new capacity."""
-        new = grown(self.capacity, need)
+    def grow(self, need: int, exact: bool = False) -> int:
+        """Grow every column to hold ``need`` rows (rows kept; ``exact``: to exactly ``need``, not
+        by the growth factor); the new capacity."""
+        new = need if exact else grown(self.capacity, need)
         for c in self.columns:
             old = getattr(self, c.name)
             arr = np.full((new, *c.row), c.fill, c.dtype)

@@ -4,6 +4,10 @@ bytes by part, and turn into (and back from) the arrays of a memory file.
 
 - :class:`Rows`: one row per transition, all five fields (the standard buffer).
 - :class:`ChainedRows`: a FIFO ring that stores each state once (``FIFOReplay(compact=True)``).
+
+Both store states, next states and actions in a ``dtype`` (``storage_dtype``: float32, or
+float16 for half their bytes); rewards stay float32 and dones as they were. A batch is float32
+whatever the storage.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from mapreplay.memory.base import (
+    FLOAT16_MAX,
     FLOAT32_MAX,
     Batch,
     MemoryFile,
@@ -38,17 +43,18 @@ def _grow(arr: np.ndarray, rows: int) -> np.ndarray:
 
 
 class Rows:
-    """One row per transition: ``states (n, d)``, ``actions (n, A)``, ``next_states (n, d)``,
-    ``rewards (n, 1)``, ``dones (n, 1)``, all float32 (the layout of sfujim/TD3's buffer)."""
+    """One row per transition: ``states (n, d)``, ``actions (n, A)``, ``next_states (n, d)`` in
+    ``dtype``, ``rewards (n, 1)``, ``dones (n, 1)`` float32 (the layout of sfujim/TD3's buffer)."""
 
     FIELDS = ("states", "actions", "next_states", "rewards", "dones")
 
-    def __init__(self, state_dim: int, action_dim: int, capacity: int, size: int = 0):
+    def __init__(self, state_dim: int, action_dim: int, capacity: int, size: int = 0, dtype: Any = np.float32):
         self.state_dim, self.action_dim, self.capacity = state_dim, action_dim, capacity
+        self.dtype = np.dtype(dtype)
         n = allocated_rows(capacity, size)
-        self.states = np.zeros((n, state_dim), np.float32)
-        self.actions = np.zeros((n, action_dim), np.float32)
-        self.next_states = np.zeros((n, state_dim), np.float32)
+        self.states = np.zeros((n, state_dim), self.dtype)
+        self.actions = np.zeros((n, action_dim), self.dtype)
+        self.next_states = np.zeros((n, state_dim), self.dtype)
         self.rewards = np.zeros((n, 1), np.float32)
         self.dones = np.zeros((n, 1), np.float32)
 
@@ -68,25 +74,35 @@ class Rows:
         self.rewards[i, 0], self.dones[i, 0] = r, d
 
     def gather(self, idx: np.ndarray) -> Batch:
-        return Batch(
-            self.states[idx], self.actions[idx], self.next_states[idx], self.rewards[idx], self.dones[idx]
-        )
+        f32 = np.float32  # (a no-op for float32 storage: fancy indexing has copied already)
+        return Batch(self.states[idx].astype(f32, copy=False), self.actions[idx].astype(f32, copy=False),
+                     self.next_states[idx].astype(f32, copy=False), self.rewards[idx], self.dones[idx])  # fmt: skip
+
+    @property
+    def row_nbytes(self) -> int:
+        """Bytes of one row, every field."""
+        return (2 * self.state_dim + self.action_dim) * self.dtype.itemsize + 2 * 4
 
     @classmethod
-    def nbytes_at(cls, state_dim: int, action_dim: int, capacity: int, size: int) -> int:
+    def nbytes_at(cls, state_dim: int, action_dim: int, capacity: int, size: int, dtype: Any = np.float32) -> int:
         """What :attr:`nbytes` is for a store of ``capacity`` filled to ``size`` rows, read off
         the real allocation: a one-row store's bytes (every field of one row, in its dtype)
         times the rows :func:`allocated_rows` gives (the growth by ``base.GROWTH``)."""
-        return allocated_rows(capacity, size) * cls(state_dim, action_dim, 1, 1).nbytes
+        return allocated_rows(capacity, size) * cls(state_dim, action_dim, 1, 1, dtype).nbytes
 
     @classmethod
-    def rows_for_bytes(cls, state_dim: int, action_dim: int, nbytes: int) -> int:
+    def full_nbytes(cls, state_dim: int, action_dim: int, capacity: int, dtype: Any = np.float32) -> int:
+        """The bytes of a full store of ``capacity`` rows: the most it ever holds."""
+        return cls.nbytes_at(state_dim, action_dim, capacity, capacity, dtype)
+
+    @classmethod
+    def rows_for_bytes(cls, state_dim: int, action_dim: int, nbytes: int, dtype: Any = np.float32) -> int:
         """The largest capacity whose store, full, holds at most ``nbytes`` bytes:
         ``nbytes_at(C, C) <= nbytes < nbytes_at(C + 1, C + 1)``. ``ValueError`` when not even
         one row fits."""
         if isinstance(nbytes, bool) or not isinstance(nbytes, (int, np.integer)) or nbytes < 0:
             raise ValueError(f"nbytes must be a non-negative integer; got {nbytes!r}")
-        one = cls.nbytes_at(state_dim, action_dim, 1, 1)
+        one = cls.nbytes_at(state_dim, action_dim, 1, 1, dtype)
         if nbytes < one:
             raise ValueError(
                 f"{nbytes} bytes hold no row: a row of state_dim {state_dim}, action_dim "
@@ -95,7 +111,7 @@ class Rows:
         lo, hi = 1, int(nbytes) // one + 1  # nbytes_at(lo) fits; nbytes_at(C, C) >= C * one
         while hi - lo > 1:  # nbytes_at(C, C) grows with C: the last C that fits
             mid = (lo + hi) // 2
-            if cls.nbytes_at(state_dim, action_dim, mid, mid) <= nbytes:
+            if cls.nbytes_at(state_dim, action_dim, mid, mid, dtype) <= nbytes:
                 lo = mid
             else:
                 hi = mid
@@ -107,15 +123,14 @@ class Rows:
 
     def report(self, size: int) -> dict[str, int]:
         """Bytes by part: the ``size`` rows in use, then the allocated rows not in use."""
-        d, a = self.state_dim, self.action_dim
-        f32 = 4
+        d, a, x = self.state_dim, self.action_dim, self.dtype.itemsize
         return {
-            "states": size * d * f32,
-            "actions": size * a * f32,
-            "next states": size * d * f32,
-            "rewards": size * f32,
-            "dones": size * f32,
-            "unused capacity": (len(self) - size) * (2 * d + a + 2) * f32,
+            "states": size * d * x,
+            "actions": size * a * x,
+            "next states": size * d * x,
+            "rewards": size * 4,
+            "dones": size * 4,
+            "unused capacity": (len(self) - size) * self.row_nbytes,
         }
 
     def to_arrays(self, size: int) -> dict[str, np.ndarray]:
@@ -123,26 +138,30 @@ class Rows:
         return {f: getattr(self, f)[:size] for f in self.FIELDS}
 
     @classmethod
-    def from_file(cls, f: MemoryFile, state_dim: int, action_dim: int, capacity: int, size: int) -> Rows:
+    def from_file(
+        cls, f: MemoryFile, state_dim: int, action_dim: int, capacity: int, size: int, dtype: Any = np.float32
+    ) -> Rows:
         """The store :meth:`to_arrays` wrote; ``MemoryFileError`` for a wrong shape or dtype
         (checked before anything is read), values add refuses, or dones other than 0 and 1."""
-        d, a = state_dim, action_dim
+        d, a, dt = state_dim, action_dim, np.dtype(dtype)
         shapes = {"states": (size, d), "actions": (size, a), "next_states": (size, d),
                   "rewards": (size, 1), "dones": (size, 1)}  # fmt: skip
-        arrays = f.read(shapes, dict.fromkeys(shapes, np.float32))
+        dtypes = {"states": dt, "actions": dt, "next_states": dt, "rewards": np.float32, "dones": np.float32}
+        arrays = f.read(shapes, dtypes)
         for name in ("states", "actions", "next_states", "rewards"):
             require_finite(f.path, name, arrays[name])
         if not np.isin(arrays["dones"], (0.0, 1.0)).all():
             raise MemoryFileError(f"{f.path!r}: array 'dones' must hold 0 or 1 (terminated) in every row")
-        rows = cls(d, a, capacity, size)
+        rows = cls(d, a, capacity, size, dt)
         for name in cls.FIELDS:
             getattr(rows, name)[:size] = arrays[name]
         return rows
 
 
 def require_finite(path: Any, name: str, arr: np.ndarray) -> None:
-    """Finite float32 values (all within float32's range), as add stores them."""
-    require_values(path, name, arr, -FLOAT32_MAX, FLOAT32_MAX, "must be finite (as add requires)")
+    """Finite values (float32's or float16's range: every finite one), as add stores them."""
+    lim = FLOAT16_MAX if arr.dtype == np.float16 else FLOAT32_MAX
+    require_values(path, name, arr, -lim, lim, "must be finite (as add requires)")
 
 
 class ChainedRows:
@@ -167,17 +186,19 @@ class ChainedRows:
     INITIAL_SLOTS = 16
 
     def __init__(
-        self, state_dim: int, action_dim: int, capacity: int, size: int = 0, slots: int | None = None
-    ):
+        self, state_dim: int, action_dim: int, capacity: int, size: int = 0, slots: int | None = None,
+        dtype: Any = np.float32,
+    ):  # fmt: skip
         self.state_dim, self.action_dim, self.capacity = state_dim, action_dim, capacity
+        self.dtype = np.dtype(dtype)
         n = allocated_rows(capacity, size)
-        self.states = np.zeros((n, state_dim), np.float32)
-        self.actions = np.zeros((n, action_dim), np.float32)
+        self.states = np.zeros((n, state_dim), self.dtype)
+        self.actions = np.zeros((n, action_dim), self.dtype)
         self.rewards = np.zeros((n, 1), np.float32)
         m = min(capacity, self.INITIAL_SLOTS) if slots is None else slots
         self.index_dtype = np.dtype(np.int32 if capacity <= np.iinfo(np.int32).max else np.int64)
         self.side_rows = np.zeros(m, self.index_dtype)
-        self.side_next = np.zeros((m, state_dim), np.float32)
+        self.side_next = np.zeros((m, state_dim), self.dtype)
         self.side_dones = np.zeros(m, np.uint8)
         self.nf = 0  # side entries of the current pass, at the front
         self.nb = 0  # side entries of the previous pass, at the back
@@ -203,8 +224,8 @@ class ChainedRows:
         cap, m = self.capacity, self.slots
         if size and cap > 1:  # the newest row, (i - 1) % cap, is pending at the front's end
             j = self.nf - 1
-            # bit for bit: a chained next state is read back from this row's state
-            if not self.side_dones[j] and self.side_next[j].tobytes() == s.tobytes():
+            # bit for bit: a chained next state is read back from this row's state (both as stored)
+            if not self.side_dones[j] and self.side_next[j].tobytes() == s.astype(self.dtype, copy=False).tobytes():
                 self.nf -= 1
         if i == 0 and size:  # a new pass: every entry so far is of the previous one
             assert self.nb == 0
@@ -252,11 +273,22 @@ class ChainedRows:
     def gather(self, idx: np.ndarray) -> Batch:
         hit, slot = self._find(idx)
         succ = np.where(hit, 0, (idx + 1) % self.capacity)  # row 0 is a stand-in for chain ends
-        next_states = self.states[succ]
+        next_states = self.states[succ].astype(np.float32, copy=False)
         next_states[hit] = self.side_next[slot[hit]]
         dones = np.zeros((len(idx), 1), np.float32)
         dones[hit, 0] = self.side_dones[slot[hit]]
-        return Batch(self.states[idx], self.actions[idx], next_states, self.rewards[idx], dones)
+        f32 = np.float32
+        return Batch(self.states[idx].astype(f32, copy=False), self.actions[idx].astype(f32, copy=False),
+                     next_states, self.rewards[idx], dones)  # fmt: skip
+
+    @classmethod
+    def full_nbytes(cls, state_dim: int, action_dim: int, capacity: int, dtype: Any = np.float32) -> int:
+        """The most a ring of ``capacity`` rows ever holds: every row allocated, and a side table
+        of one entry a row (every row a chain end: episodes of one step). A byte budget counts
+        it at that size, so that ``nbytes`` stays within it whatever the episodes."""
+        one = cls(state_dim, action_dim, 1, 1, 1, dtype)
+        row = one.states.nbytes + one.actions.nbytes + one.rewards.nbytes
+        return allocated_rows(capacity, capacity) * row + capacity * one._slot_bytes()
 
     @property
     def nbytes(self) -> int:
@@ -264,20 +296,20 @@ class ChainedRows:
         return sum(x.nbytes for x in arrays)
 
     def _slot_bytes(self) -> int:
-        return self.state_dim * 4 + self.index_dtype.itemsize + 1
+        return self.state_dim * self.dtype.itemsize + self.index_dtype.itemsize + 1
 
     def report(self, size: int) -> dict[str, int]:
         """Bytes by part: per-row fields of the ``size`` rows in use, side-table entries in use,
         then the rows and side-table entries allocated but not in use."""
-        d, a, k = self.state_dim, self.action_dim, self.chain_ends
+        d, a, k, x = self.state_dim, self.action_dim, self.chain_ends, self.dtype.itemsize
         return {
-            "states": size * d * 4,
-            "actions": size * a * 4,
-            "next states": k * d * 4,
+            "states": size * d * x,
+            "actions": size * a * x,
+            "next states": k * d * x,
             "rewards": size * 4,
             "dones": k * 1,
             "next-state index": k * self.index_dtype.itemsize,
-            "unused capacity": (len(self) - size) * (d + a + 1) * 4 + (self.slots - k) * self._slot_bytes(),
+            "unused capacity": (len(self) - size) * ((d + a) * x + 4) + (self.slots - k) * self._slot_bytes(),
         }
 
     def to_arrays(self, size: int) -> dict[str, np.ndarray]:
@@ -294,8 +326,9 @@ class ChainedRows:
 
     @classmethod
     def from_file(
-        cls, f: MemoryFile, state_dim: int, action_dim: int, capacity: int, size: int, ptr: int, slots: Any
-    ) -> ChainedRows:
+        cls, f: MemoryFile, state_dim: int, action_dim: int, capacity: int, size: int, ptr: int, slots: Any,
+        dtype: Any = np.float32,
+    ) -> ChainedRows:  # fmt: skip
         """The store :meth:`to_arrays` wrote, with ``slots`` side entries allocated;
         ``MemoryFileError`` for a wrong shape or dtype (checked before anything is read), values
         add refuses, or a side table that does not fit."""
@@ -304,8 +337,9 @@ class ChainedRows:
         k = f.declared["side_rows"].shape[0]
         shapes = {"states": (size, d), "actions": (size, a), "rewards": (size, 1), "side_rows": (k,),
                   "side_next_states": (k, d), "side_dones": (k,)}  # fmt: skip
-        dtypes = {"states": np.float32, "actions": np.float32, "rewards": np.float32,
-                  "side_rows": np.int64, "side_next_states": np.float32, "side_dones": np.uint8}  # fmt: skip
+        dt = np.dtype(dtype)
+        dtypes = {"states": dt, "actions": dt, "rewards": np.float32,
+                  "side_rows": np.int64, "side_next_states": dt, "side_dones": np.uint8}  # fmt: skip
         # side entries: from min(capacity, 16), grown (up to capacity) when every entry is in use,
         # and in use are at most the rows in use: at most capacity_bound(first, size)
         first = min(capacity, cls.INITIAL_SLOTS)
@@ -329,7 +363,7 @@ class ChainedRows:
             problem = "side_dones must be 0 or 1"
         if problem:
             raise MemoryFileError(f"{path!r}: inconsistent index arrays of a compact FIFO: {problem}")
-        rows = cls(d, a, capacity, size, slots)
+        rows = cls(d, a, capacity, size, slots, dt)
         rows.states[:size], rows.actions[:size], rows.rewards[:size] = (
             arrays["states"], arrays["actions"], arrays["rewards"])  # fmt: skip
         nf = int(np.searchsorted(rows_at, newest, side="right")) if size else 0

@@ -251,6 +251,9 @@ class CellIndex:
         self.n_cells, self.n, self.fallbacks = 1, 0, 0
         self.proj = Projection(dim, node_capacity)
         self._alloc_cells(cell_capacity)
+        # a map with a fixed byte budget (GWRReplay.reserve): at most this many cells (a full
+        # cell is then not split: the search stays exact, only slower), and no projections
+        self.max_cells: int | None = None
 
     def _alloc_cells(self, cap: int) -> None:
         k, grow = self.n_cells, hasattr(self, "centres")
@@ -280,7 +283,37 @@ class CellIndex:
             setattr(self, name, new)
         self.proj.grow_nodes(capacity)
 
-    def _reserve_cell(self) -> int:
+    def reserve_cells(self, capacity: int) -> None:
+        """Allocate exactly ``capacity`` cells (at least those in use) and make no more."""
+        if capacity < self.n_cells:
+            raise ValueError(f"cannot reserve {capacity} search cells: {self.n_cells} are in use")
+        if capacity != len(self.head):
+            self._alloc_cells(capacity)
+        self.max_cells = capacity
+
+    def _reserve_cell(self, splitting: int = -1, nodes: tuple = ()) -> int:
+        """A cell for splitting cell ``splitting``: a new one; at :attr:`max_cells`, the cell
+        with the fewest members (ties: the lowest), emptied into the cells whose position centres
+        are nearest its members, if it has at most ``MIN_SPLIT // 4`` (else -1: no split)."""
+        if self.max_cells is not None and self.n_cells >= self.max_cells:
+            count = self.count[: self.n_cells].astype(np.int64)
+            count[splitting] = np.iinfo(np.int64).max
+            c = int(np.argmin(count))
+            if count[c] > MIN_SPLIT // 4:
+                return -1
+            members = []
+            j = int(self.head[c])
+            while j >= 0:
+                members.append(j)
+                j = int(self.nxt[j])
+            self.head[c], self.count[c] = -1, 0
+            centres = self.centres[0, : self.n_cells]
+            for j in members:
+                d2 = ((centres - nodes[0][j].astype(np.float64)) ** 2).sum(axis=1)
+                d2[c] = np.inf
+                link(j, int(np.argmin(d2)), *nodes, self.centres, self.radii, self.head, self.nxt,  # type: ignore[call-arg]
+                     self.count, self.cell_of)  # fmt: skip
+            return c
         if self.n_cells == len(self.head):
             self._alloc_cells(grown(len(self.head), self.n_cells + 1))
         self.n_cells += 1
@@ -297,8 +330,7 @@ class CellIndex:
         self.n = n
         self.proj.changed(np.array([j]), nodes[0], n)
         link(j, c, *nodes, self.centres, self.radii, self.head, self.nxt, self.count, self.cell_of)  # type: ignore[call-arg]
-        if self.count[c] > max(MIN_SPLIT, math.isqrt(n) // 2):
-            new = self._reserve_cell()
+        if self.count[c] > max(MIN_SPLIT, math.isqrt(n) // 2) and (new := self._reserve_cell(c, nodes)) >= 0:
             split(c, new, *nodes, alpha, self.centres, self.radii, self.head, self.nxt, self.count,  # type: ignore[call-arg]
                   self.cell_of)  # fmt: skip
             self.moves[c] = self.moves[new] = 0
@@ -335,7 +367,7 @@ class CellIndex:
         b, s, dist, c, opened = search_cells(T, *nodes, alpha, self.centres, self.radii, self.head,  # type: ignore[call-arg]
                                              self.nxt, self.n_cells, P.search_args(), self.n)  # fmt: skip
         self.fallbacks += P.active and opened > self.n_cells // OPEN_SHARE  # (the pass was taken)
-        if opened > self.n_cells // PROJECT_SHARE and self.n_cells >= MIN_CELLS:
+        if opened > self.n_cells // PROJECT_SHARE and self.n_cells >= MIN_CELLS and self.max_cells is None:
             P.refresh(nodes[0], self.n)  # P for the next search, if none yet or the map has doubled
             # (any orthonormal P is exact: when it is computed changes no result)
         return b, s, dist, c
