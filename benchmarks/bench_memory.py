@@ -11,6 +11,14 @@ float32 contexts (the default) and once with float16.
 
     python benchmarks/bench_memory.py [--sizes 1000 10000 50000 100000] [--reps 400]
         [--state-dim 17] [--action-dim 6] [--context-dtype float32 float16]
+        [--rows 20000 40000 200000] [--parts map rows]
+
+``--parts rows`` times the row memories instead (d=18, A=6 by default with it: the forgetting
+test's shapes): CoverageReplay beside the FIFO and the reservoir of the same capacity, each filled
+and then fed as many again (so that every add overwrites a row), on a stream that revisits its
+ground as an agent's states do (an Ornstein-Uhlenbeck walk, x <- 0.99 x + 0.1 noise, stationary
+std 0.7 per dimension). Targets: CoverageReplay's add <= 60 us at 40k rows, its sample(64) <= 2x
+the FIFO's.
 
 Targets on a 2-core machine: add <= 0.5 ms at 50k nodes and <= 1 ms at 100k; sample(64) <= 3x
 the FIFO's and flat in N; bytes per node at 100k <= 388 (d=17, A=6) and <= 157 (d=4, A=1);
@@ -25,7 +33,7 @@ import time
 
 import numpy as np
 
-from mapreplay import FIFOReplay, GWRReplay
+from mapreplay import CoverageReplay, FIFOReplay, GWRReplay, ReservoirReplay
 from mapreplay.memory.gwr import CONTEXT_DTYPES
 from mapreplay.threads import limit_threads
 
@@ -53,8 +61,16 @@ def main(argv: list[str] | None = None) -> int:
         help="one map per dtype, each timed beside the FIFOs (float32: GWRReplay's default)",
     )
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rows", type=int, nargs="+", default=[20_000, 40_000, 200_000],
+                    help="row memories' capacities (--parts rows)")  # fmt: skip
+    ap.add_argument("--parts", choices=["map", "rows"], nargs="+", default=["map"])
     args = ap.parse_args(argv)
     limit_threads(1)  # as in training: one BLAS thread (see mapreplay/threads.py)
+    if "rows" in args.parts:
+        bench_rows(args.rows, args.reps, 18 if args.state_dim == 17 else args.state_dim, args.action_dim, args.seed)
+        if "map" not in args.parts:
+            return 0
+        print()
     # the search kernels are compiled on first use and cached on disk (numba): time that once
     t0 = time.perf_counter()
     probe = GWRReplay(D := args.state_dim, args.action_dim, seed=0)
@@ -143,6 +159,46 @@ def bench(args: argparse.Namespace, context_dtype: str) -> None:
         f"unused capacity over the growth: mean {100 * np.mean(unused):.1f} %, "
         f"max {100 * np.max(unused):.1f} % of nbytes ({len(unused)} samples)"
     )
+
+
+def bench_rows(sizes: list[int], reps: int, D: int, A: int, seed: int) -> None:
+    """add and sample(64) of CoverageReplay beside the FIFO and the reservoir, full, same stream."""
+    rng = np.random.default_rng(seed)
+    total = 2 * max(sizes) + reps + 10
+    walk = np.empty((total + 1, D), np.float32)
+    x = np.zeros(D)
+    for i in range(total + 1):  # an Ornstein-Uhlenbeck walk: it comes back to where it was
+        x = 0.99 * x + 0.1 * rng.standard_normal(D)
+        walk[i] = x
+    actions = rng.uniform(-1, 1, (total, A)).astype(np.float32)
+    print(f"row memories, d={D}, A={A}, float32 rows; each filled, then fed as many again; {reps} timed calls")
+    header = (f"{'rows':>8} | {'add cov':>8} {'add FIFO':>8} {'add res':>8} {'ratio':>6} | {'sample cov':>10} "
+              f"{'FIFO':>7} {'res':>7} {'ratio':>6} | {'nodes':>6} {'merges':>7} | {'fill s':>7}")  # fmt: skip
+    print(header)
+    print("-" * len(header))
+    for n in sizes:
+        mems = {"cov": CoverageReplay(D, A, capacity=n, seed=0), "fifo": FIFOReplay(D, A, capacity=n, seed=0),
+                "res": ReservoirReplay(D, A, capacity=n, seed=0)}  # fmt: skip
+        t0 = time.perf_counter()
+        for t in range(2 * n):
+            mems["cov"].add(walk[t], actions[t], walk[t + 1], 0.0, False)
+        fill = time.perf_counter() - t0
+        for key in ("fifo", "res"):
+            for t in range(2 * n):
+                mems[key].add(walk[t], actions[t], walk[t + 1], 0.0, False)
+        adds, samples = {}, {}
+        for key, mem in mems.items():
+            def feed(i: int, mem: object = mem) -> None:
+                t = 2 * n + i
+                mem.add(walk[t], actions[t], walk[t + 1], 0.0, False)  # type: ignore[attr-defined]
+
+            adds[key] = median_us(feed, reps)
+            samples[key] = median_us(lambda i, mem=mem: mem.sample(64), reps)
+        cov = mems["cov"]
+        print(f"{n:>8} | {adds['cov']:>6.1f}us {adds['fifo']:>6.1f}us {adds['res']:>6.1f}us "
+              f"{adds['cov'] / adds['fifo']:>6.1f} | {samples['cov']:>8.1f}us {samples['fifo']:>5.1f}us "
+              f"{samples['res']:>5.1f}us {samples['cov'] / samples['fifo']:>6.2f} | {cov.num_nodes:>6} "
+              f"{cov.merges:>7} | {fill:>7.1f}", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":

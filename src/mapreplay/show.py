@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from mapreplay.memory.coverage import CoverageReplay
 from mapreplay.memory.gwr import GWRReplay
 from mapreplay.memory.report import load_memory, memory_file
 
@@ -154,11 +155,21 @@ def _draw_map(fig: Any, ax: Any, mem: GWRReplay, pair: tuple[int, int] | None, m
 
 def _draw_rows(fig: Any, ax: Any, mem: Any, pair: tuple[int, int] | None) -> str:
     n = len(mem)
-    states, rewards = mem.rows.states[:n], mem.rows.rewards[:n, 0]
+    states, rewards = mem.rows.states[:n].astype(np.float32), mem.rows.rewards[:n, 0]
+    if isinstance(mem, CoverageReplay):  # each stored state in its node's colour, the nodes on top
+        both, labels = project(np.concatenate([states, mem.map.positions]), pair)  # one projection
+        xy, centres = both[:n], both[n:]
+        ax.set_xlabel(labels[0])
+        ax.set_ylabel(labels[1])
+        nodes = mem.node_of_rows()
+        ax.scatter(xy[:, 0], xy[:, 1], s=5, c=nodes % 20, cmap="tab20", vmin=0, vmax=19, linewidths=0)
+        ax.scatter(centres[:, 0], centres[:, 1], s=8, c="black", marker="x", linewidths=0.6, zorder=3)
+        return (f"CoverageReplay: {n:,} stored states, coloured by their node (x: the {mem.num_nodes:,} "
+                f"nodes; 20 colours, repeated)")  # fmt: skip
     xy, labels = project(states, pair)
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
     points = ax.scatter(xy[:, 0], xy[:, 1], s=5, c=rewards, cmap="coolwarm", linewidths=0)
     if n:
         fig.colorbar(points, ax=ax, label="reward")
-    ax.set_xlabel(labels[0])
-    ax.set_ylabel(labels[1])
     return f"{type(mem).__name__}: {n:,} stored states"

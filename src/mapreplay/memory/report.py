@@ -12,11 +12,13 @@ from pathlib import Path
 from typing import Any
 
 from mapreplay.memory.base import MemoryFileError, load_npz_header
+from mapreplay.memory.budget import format_bytes
+from mapreplay.memory.coverage import CoverageReplay
 from mapreplay.memory.fifo import FIFOReplay
 from mapreplay.memory.gwr import GWRReplay
 from mapreplay.memory.reservoir import ReservoirReplay
 
-KINDS: dict[str, Any] = {k.KIND: k for k in (GWRReplay, FIFOReplay, ReservoirReplay)}
+KINDS: dict[str, Any] = {k.KIND: k for k in (GWRReplay, FIFOReplay, ReservoirReplay, CoverageReplay)}
 
 
 def memory_file(path: str | os.PathLike[str]) -> Path:
@@ -64,13 +66,20 @@ def describe(path: str | os.PathLike[str]) -> str:
         )
         unit = "node"
     else:
-        params = {"capacity": mem.capacity}
-        params.update({k: getattr(mem, k) for k in ("compact", "seen") if hasattr(mem, k)})
+        params = {"capacity": mem.capacity, "storage_dtype": mem.storage_dtype}
+        params.update({k: getattr(mem, k) for k in ("compact", "sampling", "max_nodes", "seen") if hasattr(mem, k)})
         lines.append("parameters: " + ", ".join(f"{k}={v}" for k, v in params.items()))
         lines.append(f"rows: {n:,}")
+        if isinstance(mem, CoverageReplay):
+            lines.append(f"map: {mem.num_nodes:,} nodes of at most {mem.max_nodes:,}; {mem.merges:,} merges; "
+                         f"insertion threshold a_T now {mem.activation_threshold:.3g}")  # fmt: skip
         unit = "row"
     total = mem.nbytes
     lines.append(f"bytes: {total:,} ({total / 2**20:.2f} MiB), {total / max(n, 1):.1f} per {unit}")
+    budget = getattr(mem, "capacity_bytes", None)
+    if budget is not None:
+        lines.append(f"budget: {format_bytes(budget)}; {100 * total / budget:.1f} % in use now, "
+                     f"{100 * mem.full_nbytes_now() / budget:.1f} % when full")  # fmt: skip
     for part, b in mem.memory_report().items():
         share = 100 * b / max(total, 1)
         lines.append(f"  {part:<28} {b:>14,}  {share:5.1f} %  {b / max(n, 1):8.1f} per {unit}")
