@@ -23,6 +23,8 @@ run: $(STAMP)
 # test that needs what an earlier run left behind (a Ray folder, a cache, a config) fails here too.
 # The set-up above keeps the user's HOME, so pip finds its configuration as before.
 test: $(STAMP)
+	$(BIN)/ruff check src tests benchmarks examples scripts
+	$(BIN)/ruff format --check src tests benchmarks examples scripts
 	@home=$$(mktemp -d) && tmp=$$(mktemp -d) && \
 	echo "make test: HOME=$$home TMPDIR=$$tmp (new, empty; removed afterwards)" && \
 	env -u XDG_CONFIG_HOME -u XDG_CACHE_HOME -u XDG_DATA_HOME -u XDG_STATE_HOME -u RAY_TMPDIR \
@@ -30,7 +32,8 @@ test: $(STAMP)
 	rc=$$?; rm -rf "$$home" "$$tmp"; exit $$rc
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks examples scripts
+	$(BIN)/ruff format --check src tests benchmarks examples scripts
 	$(BIN)/mypy
 
 bench: $(STAMP)

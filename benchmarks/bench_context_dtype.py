@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from mapreplay import GWRReplay
-from mapreplay.threads import limit_threads
+from mapreplay.common.threads import limit_threads
 
 # the paper's grids (Section 5.2, Table 1): a_T at h_T = 1, then h_T at a_T = 1
 A_T = {

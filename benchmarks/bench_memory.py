@@ -34,8 +34,8 @@ import time
 import numpy as np
 
 from mapreplay import CoverageReplay, FIFOReplay, GWRReplay, ReservoirReplay
+from mapreplay.common.threads import limit_threads
 from mapreplay.memory.gwr import CONTEXT_DTYPES
-from mapreplay.threads import limit_threads
 
 
 def median_us(fn, reps: int) -> float:
@@ -65,9 +65,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="row memories' capacities (--parts rows)")  # fmt: skip
     ap.add_argument("--parts", choices=["map", "rows"], nargs="+", default=["map"])
     args = ap.parse_args(argv)
-    limit_threads(1)  # as in training: one BLAS thread (see mapreplay/threads.py)
+    limit_threads(1)  # as in training: one BLAS thread (see mapreplay/common/threads.py)
     if "rows" in args.parts:
-        bench_rows(args.rows, args.reps, 18 if args.state_dim == 17 else args.state_dim, args.action_dim, args.seed)
+        bench_rows(
+            args.rows, args.reps, 18 if args.state_dim == 17 else args.state_dim, args.action_dim, args.seed
+        )
         if "map" not in args.parts:
             return 0
         print()
@@ -171,7 +173,9 @@ def bench_rows(sizes: list[int], reps: int, D: int, A: int, seed: int) -> None:
         x = 0.99 * x + 0.1 * rng.standard_normal(D)
         walk[i] = x
     actions = rng.uniform(-1, 1, (total, A)).astype(np.float32)
-    print(f"row memories, d={D}, A={A}, float32 rows; each filled, then fed as many again; {reps} timed calls")
+    print(
+        f"row memories, d={D}, A={A}, float32 rows; each filled, then fed as many again; {reps} timed calls"
+    )
     header = (f"{'rows':>8} | {'add cov':>8} {'add FIFO':>8} {'add res':>8} {'ratio':>6} | {'sample cov':>10} "
               f"{'FIFO':>7} {'res':>7} {'ratio':>6} | {'nodes':>6} {'merges':>7} | {'fill s':>7}")  # fmt: skip
     print(header)
@@ -188,6 +192,7 @@ def bench_rows(sizes: list[int], reps: int, D: int, A: int, seed: int) -> None:
                 mems[key].add(walk[t], actions[t], walk[t + 1], 0.0, False)
         adds, samples = {}, {}
         for key, mem in mems.items():
+
             def feed(i: int, mem: object = mem) -> None:
                 t = 2 * n + i
                 mem.add(walk[t], actions[t], walk[t + 1], 0.0, False)  # type: ignore[attr-defined]

@@ -30,9 +30,9 @@ import time
 from pathlib import Path
 
 from mapreplay.cli import print_comparison
-from mapreplay.config import TrainConfig
-from mapreplay.rundir import read_summary
-from mapreplay.train import train
+from mapreplay.training.config import TrainConfig
+from mapreplay.training.loop import train
+from mapreplay.training.rundir import read_summary
 
 
 def main() -> None:
@@ -43,8 +43,11 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--progress", action="store_true", help="show each run's progress bar")
     p.add_argument("--keep", action="store_true", help="keep the run folders (printed)")
-    p.add_argument("--side-by-side", action="store_true",
-                   help="run both at once, one process each (both see the same load)")
+    p.add_argument(
+        "--side-by-side",
+        action="store_true",
+        help="run both at once, one process each (both see the same load)",
+    )
     args = p.parse_args()
     if args.steps < 40:
         p.error("--steps must be at least 40")
@@ -77,13 +80,17 @@ def main() -> None:
     print(f"\n{common['start_timesteps']} of the steps random; GWR-R a_T {args.activation_threshold}")
     print_comparison(runs["gwr"], runs["fifo"], time_split=True)  # mapreplay compare's table
     f, g = read_summary(runs["fifo"]), read_summary(runs["gwr"])
-    print(f"\nratio GWR-R / FIFO wall time: {g['wall_s'] / f['wall_s']:.3f} (target <= 1.03 at 100k "
-          "steps; paper: 21.7x)")
+    print(
+        f"\nratio GWR-R / FIFO wall time: {g['wall_s'] / f['wall_s']:.3f} (target <= 1.03 at 100k "
+        "steps; paper: 21.7x)"
+    )
     split = {"f": f["time_split_s"], "g": g["time_split_s"]}
     mem = {k: v["mem_add_s"] + v["mem_sample_s"] for k, v in split.items()}
-    print(f"the memory's own share: (GWR-R add + sample {mem['g']:.1f} s - FIFO's {mem['f']:.1f} s) / FIFO "
-          f"wall {f['wall_s']:.1f} s = {(mem['g'] - mem['f']) / f['wall_s']:.4f}; GWR-R ended with "
-          f"{g['memory_size']:,} nodes")
+    print(
+        f"the memory's own share: (GWR-R add + sample {mem['g']:.1f} s - FIFO's {mem['f']:.1f} s) / FIFO "
+        f"wall {f['wall_s']:.1f} s = {(mem['g'] - mem['f']) / f['wall_s']:.4f}; GWR-R ended with "
+        f"{g['memory_size']:,} nodes"
+    )
     if args.keep:
         print(f"run folders: {out}/fifo {out}/gwr")
     else:

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from mapreplay import FIFOReplay, GWRReplay
-from mapreplay.memory.params import GWRParams
-from mapreplay.threads import limit_threads
+from mapreplay.common.threads import limit_threads
+from mapreplay.memory.map.params import GWRParams
 
 
 def load_stream(path: Path) -> tuple[np.ndarray, ...]:
@@ -48,8 +48,12 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("path", type=Path, help="a FIFO/reservoir memory .npz or a recorded stream .npz")
     p.add_argument("--activation-threshold", type=float, default=0.55)
-    p.add_argument("--habituation-threshold", type=float, default=GWRParams.habituation_threshold,
-                   help="h_T (default: the map's, as in bench_overhead.py and mapreplay train)")
+    p.add_argument(
+        "--habituation-threshold",
+        type=float,
+        default=GWRParams.habituation_threshold,
+        help="h_T (default: the map's, as in bench_overhead.py and mapreplay train)",
+    )
     p.add_argument("--steps", type=int, default=0, help="transitions to feed (default: all)")
     p.add_argument("--every", type=int, default=10_000, help="print every this many transitions")
     args = p.parse_args(argv)

@@ -1,4 +1,4 @@
-"""Hand-made run folders (``config.json`` + ``metrics.csv``, as :func:`mapreplay.train.train`
+"""Hand-made run folders (``config.json`` + ``metrics.csv``, as :func:`mapreplay.training.loop.train`
 writes them) for the tests of ``plot`` and ``sweep``."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from mapreplay import rundir
+from mapreplay.training import rundir
 
 # The TrainConfig defaults (Table 1) that matter for grouping runs.
 CONFIG_DEFAULTS: dict[str, Any] = {
@@ -62,9 +62,11 @@ def make_run(
         step = cfg["max_timesteps"] // max(1, len(returns) - 1)
         timesteps = [i * step for i in range(len(returns))]
     extra = columns or {}
-    rows = [dict(zip(METRIC_COLUMNS, [t, r, 1.0, m, m * bytes_per_item, s, t / s if s else 0.0]))
-            | {name: values[i] for name, values in extra.items()}
-            for i, (t, r, m, s) in enumerate(zip(timesteps, returns, sizes, wall_s, strict=True))]
+    rows = [
+        dict(zip(METRIC_COLUMNS, [t, r, 1.0, m, m * bytes_per_item, s, t / s if s else 0.0]))
+        | {name: values[i] for name, values in extra.items()}
+        for i, (t, r, m, s) in enumerate(zip(timesteps, returns, sizes, wall_s, strict=True))
+    ]
     rundir.write_metrics(run_dir, METRIC_COLUMNS + list(extra), rows)
     if finished is None:  # as train writes it: finished once the last step is logged
         finished = timesteps[-1] >= cfg["max_timesteps"]
@@ -89,7 +91,7 @@ def fifo_run(run_dir: Path, capacity: int = 1_000_000, **kw: Any) -> Path:
 
 
 def fake_train(config: dict[str, Any], run_dir: str) -> None:
-    """A runner for ``mapreplay.sweep`` that trains nothing: it writes a finished run folder whose
+    """A runner for ``mapreplay.experiments.sweep`` that trains nothing: it writes a finished run folder whose
     final memory size is ``100 + 10 * seed`` (a FIFO: ``min(capacity, 100)``) and counts its calls
     in ``calls.txt`` beside the sweep's results."""
     path = Path(run_dir)
@@ -110,8 +112,8 @@ def interrupted_run(run_dir: Path, at: int = 200, **config: Any) -> Path:
     """A real, tiny FIFO run (InvertedPendulum-v5, 300 steps, evaluations at 0/120/240/300, a
     checkpoint every 100 steps) that crashed right after its checkpoint at step ``at``: its
     ``state.json`` names ``checkpoint-000000200``, as a killed run's would."""
-    from mapreplay.config import TrainConfig
-    from mapreplay.train import _Run, train
+    from mapreplay.training.config import TrainConfig
+    from mapreplay.training.loop import _Run, train
 
     cfg = TrainConfig(**{**TINY_RUN, "memory": "fifo", "checkpoint_every": 100, **config})
     original = _Run._checkpoint
@@ -132,5 +134,6 @@ def interrupted_run(run_dir: Path, at: int = 200, **config: Any) -> Path:
 
 
 # the settings of tests/test_train.py's small runs (a few seconds each)
-TINY_RUN: dict[str, Any] = dict(max_timesteps=300, start_timesteps=150, eval_freq=120,
-                                eval_episodes=2, progress=False)
+TINY_RUN: dict[str, Any] = dict(
+    max_timesteps=300, start_timesteps=150, eval_freq=120, eval_episodes=2, progress=False
+)

@@ -1,6 +1,7 @@
 """mapreplay: map-based experience replay (GWR-R) for off-policy reinforcement learning."""
 
 from mapreplay import envs as _envs
+from mapreplay.common import moved as _moved
 from mapreplay.memory import (
     Batch,
     CoverageReplay,
@@ -17,7 +18,9 @@ try:  # the task-switching environments (mapreplay.envs), for gymnasium.make("ma
 except ImportError:  # no gymnasium: the memories need only numpy
     pass
 
-__version__ = "0.1.0"
+_moved.install()  # the module paths of 0.1 (mapreplay.train, mapreplay.sweep, ...) still import
+
+__version__ = "0.2.0"
 
 __all__ = [
     "Batch",

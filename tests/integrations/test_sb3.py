@@ -58,13 +58,19 @@ def exact_buffer(n_envs: int = 1, **kw: Any) -> GWRReplayBuffer:
     return GWRReplayBuffer(1_000, OBS2, ACT1, device="cpu", n_envs=n_envs, **{**EXACT, **kw})
 
 
-def step(buf: GWRReplayBuffer, obs, next_obs, action, reward, done,
-         infos: list[dict[str, Any]] | None = None) -> None:
+def step(
+    buf: GWRReplayBuffer, obs, next_obs, action, reward, done, infos: list[dict[str, Any]] | None = None
+) -> None:
     """One vectorised ``add`` as SB3's ``_store_transition`` makes it (rows = environments)."""
     n = buf.n_envs
-    buf.add(np.array(obs, np.float32).reshape(n, -1), np.array(next_obs, np.float32).reshape(n, -1),
-            np.array(action, np.float32).reshape(n, -1), np.array(reward, np.float32).reshape(n),
-            np.array(done, bool).reshape(n), infos if infos is not None else [{} for _ in range(n)])
+    buf.add(
+        np.array(obs, np.float32).reshape(n, -1),
+        np.array(next_obs, np.float32).reshape(n, -1),
+        np.array(action, np.float32).reshape(n, -1),
+        np.array(reward, np.float32).reshape(n),
+        np.array(done, bool).reshape(n),
+        infos if infos is not None else [{} for _ in range(n)],
+    )
 
 
 def edge_set(mem: GWRReplay) -> set[tuple[tuple[float, ...], tuple[float, ...]]]:
@@ -115,8 +121,13 @@ def test_a_transition_comes_back_exactly_with_sb3_shapes_and_dtypes():
     assert (buf.size(), buf.pos, len(buf.memory)) == (1, 1, 4)  # 2 start nodes + s + s'
     batch = buf.sample(3)
     assert isinstance(batch, ReplayBufferSamples)
-    expect = {"observations": [[10, 20]] * 3, "actions": [[0.25]] * 3,
-              "next_observations": [[11, 21]] * 3, "dones": [[0.0]] * 3, "rewards": [[2.5]] * 3}
+    expect = {
+        "observations": [[10, 20]] * 3,
+        "actions": [[0.25]] * 3,
+        "next_observations": [[11, 21]] * 3,
+        "dones": [[0.0]] * 3,
+        "rewards": [[2.5]] * 3,
+    }
     for name, value in expect.items():
         t = getattr(batch, name)
         assert t.dtype == torch.float32 and t.device == torch.device("cpu")
@@ -124,8 +135,15 @@ def test_a_transition_comes_back_exactly_with_sb3_shapes_and_dtypes():
     assert batch.discounts is None
 
 
-@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(
-    not torch.cuda.is_available(), reason="no CUDA device"))])
+@pytest.mark.parametrize(
+    "device",
+    [
+        "cpu",
+        pytest.param(
+            "cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+        ),
+    ],
+)
 def test_batches_land_on_the_buffer_device(device):
     buf = GWRReplayBuffer(1_000, OBS2, ACT1, device=device, **EXACT)
     step(buf, [10, 20], [11, 21], [0.25], 2.5, False)
@@ -147,8 +165,15 @@ def test_a_timeout_never_creates_an_edge(handle_timeout):
     buf = exact_buffer(handle_timeout_termination=handle_timeout)
     step(buf, [10, 0], [11, 0], [0.1], 1.0, False)
     # a time-limit truncation; SB3 has already put the true final observation in next_obs
-    step(buf, [11, 0], [12, 0], [0.2], 1.0, True,
-         [{"TimeLimit.truncated": True, "terminal_observation": np.array([12.0, 0.0])}])
+    step(
+        buf,
+        [11, 0],
+        [12, 0],
+        [0.2],
+        1.0,
+        True,
+        [{"TimeLimit.truncated": True, "terminal_observation": np.array([12.0, 0.0])}],
+    )
     step(buf, [50, 0], [51, 0], [0.3], 1.0, False)  # the reset state starts the next episode
     mem = buf.memory
     assert (mem.num_edges, mem.num_transitions, len(mem), buf.size()) == (3, 3, 2 + 5, 3)
@@ -164,8 +189,15 @@ def test_every_episode_end_ends_its_own_chain(monkeypatch):
     buf = exact_buffer(n_envs=3)
     ended: list[int] = []
     monkeypatch.setattr(buf.memory, "end_chain", ended.append)
-    step(buf, [[0, 0], [1, 0], [2, 0]], [[0, 1], [1, 1], [2, 1]], [[0], [0], [0]], [0, 0, 0],
-         [False, True, True], [{}, {"TimeLimit.truncated": True}, {}])
+    step(
+        buf,
+        [[0, 0], [1, 0], [2, 0]],
+        [[0, 1], [1, 1], [2, 1]],
+        [[0], [0], [0]],
+        [0, 0, 0],
+        [False, True, True],
+        [{}, {"TimeLimit.truncated": True}, {}],
+    )
     assert ended == [1, 2]
 
 
@@ -173,13 +205,26 @@ def test_two_envs_keep_two_chains_in_one_map():
     buf = exact_buffer(n_envs=2)
     # env 0: 10 -> 11 -> 12 (timeout), reset 30 -> 31;   env 1: 20 -> 21 -> 22 -> 23
     step(buf, [[10, 0], [20, 0]], [[11, 0], [21, 0]], [[0.1], [0.5]], [1, 2], [False, False])
-    step(buf, [[11, 0], [21, 0]], [[12, 0], [22, 0]], [[0.1], [0.5]], [1, 2], [True, False],
-         [{"TimeLimit.truncated": True}, {}])
+    step(
+        buf,
+        [[11, 0], [21, 0]],
+        [[12, 0], [22, 0]],
+        [[0.1], [0.5]],
+        [1, 2],
+        [True, False],
+        [{"TimeLimit.truncated": True}, {}],
+    )
     step(buf, [[30, 0], [22, 0]], [[31, 0], [23, 0]], [[0.1], [0.5]], [1, 2], [False, False])
     mem = buf.memory
     assert (mem.num_edges, mem.num_transitions, len(mem), buf.pos) == (6, 6, 2 + 9, 3)
-    assert edge_set(mem) == {((10, 0), (11, 0)), ((11, 0), (12, 0)), ((30, 0), (31, 0)),
-                             ((20, 0), (21, 0)), ((21, 0), (22, 0)), ((22, 0), (23, 0))}
+    assert edge_set(mem) == {
+        ((10, 0), (11, 0)),
+        ((11, 0), (12, 0)),
+        ((30, 0), (31, 0)),
+        ((20, 0), (21, 0)),
+        ((21, 0), (22, 0)),
+        ((22, 0), (23, 0)),
+    }
     b = mem.sample(4_000)
     from_env1 = b.states[:, 0] >= 20
     from_env1 &= b.states[:, 0] < 30
@@ -204,8 +249,9 @@ def test_env_i_is_chain_i_of_the_memory():
     assert buf.memory.num_edges == per_env.num_edges
     got, want = buf.memory.sample(64), per_env.sample(64)
     assert all(np.array_equal(x, y) for x, y in zip(got, want))
-    assert (one_chain.positions.shape != per_env.positions.shape
-            or not np.array_equal(one_chain.positions, per_env.positions))
+    assert one_chain.positions.shape != per_env.positions.shape or not np.array_equal(
+        one_chain.positions, per_env.positions
+    )
 
 
 def test_vec_normalize_env_normalises_the_batch():
@@ -237,26 +283,35 @@ def test_reset_forgets_everything():
 # bad configurations
 
 
-@pytest.mark.parametrize(("obs_space", "act_space", "match"), [
-    (spaces.Dict({"a": OBS2}), ACT1, "Dict observations"),
-    (spaces.Box(0, 255, (32, 32, 3), np.uint8), ACT1, "image observations"),
-    (spaces.Box(0, 1, (3, 8, 8), np.float32), ACT1, "image observations"),
-    (spaces.Box(0, 1, (3, 4), np.float32), ACT1, "1-d observations"),
-    (spaces.Discrete(5), ACT1, "Box observation space"),
-    (OBS2, spaces.Discrete(3), "Box action space"),
-])
+@pytest.mark.parametrize(
+    ("obs_space", "act_space", "match"),
+    [
+        (spaces.Dict({"a": OBS2}), ACT1, "Dict observations"),
+        (spaces.Box(0, 255, (32, 32, 3), np.uint8), ACT1, "image observations"),
+        (spaces.Box(0, 1, (3, 8, 8), np.float32), ACT1, "image observations"),
+        (spaces.Box(0, 1, (3, 4), np.float32), ACT1, "1-d observations"),
+        (spaces.Discrete(5), ACT1, "Box observation space"),
+        (OBS2, spaces.Discrete(3), "Box action space"),
+    ],
+)
 def test_spaces_the_map_cannot_hold(obs_space, act_space, match):
     with pytest.raises(ValueError, match=match):
         GWRReplayBuffer(100, obs_space, act_space)
 
 
-@pytest.mark.parametrize(("kwargs", "match"), [
-    (dict(optimize_memory_usage=True), "optimize_memory_usage"),
-    (dict(n_envs=0), "n_envs"),
-    (dict(activation_treshold=0.5), "unexpected keyword argument 'activation_treshold'.*activation_threshold"),
-    (dict(activation_threshold=2.0), r"activation_threshold must be in \(0, 1\]"),
-    (dict(sampling="fifo"), "sampling must be one of"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(optimize_memory_usage=True), "optimize_memory_usage"),
+        (dict(n_envs=0), "n_envs"),
+        (
+            dict(activation_treshold=0.5),
+            "unexpected keyword argument 'activation_treshold'.*activation_threshold",
+        ),
+        (dict(activation_threshold=2.0), r"activation_threshold must be in \(0, 1\]"),
+        (dict(sampling="fifo"), "sampling must be one of"),
+    ],
+)
 def test_bad_keywords(kwargs, match):
     with pytest.raises(ValueError, match=match):
         GWRReplayBuffer(100, OBS2, ACT1, **kwargs)
@@ -283,8 +338,15 @@ def test_variant_reaches_the_map():
 def test_authors_code_links_a_timeouts_reset_state_with_action_0():
     buf = exact_buffer(variant="authors-code")
     step(buf, [10, 0], [11, 0], [0.1], 1.0, False)
-    step(buf, [11, 0], [12, 0], [0.2], 1.0, True,
-         [{"TimeLimit.truncated": True, "terminal_observation": np.array([12.0, 0.0])}])
+    step(
+        buf,
+        [11, 0],
+        [12, 0],
+        [0.2],
+        1.0,
+        True,
+        [{"TimeLimit.truncated": True, "terminal_observation": np.array([12.0, 0.0])}],
+    )
     step(buf, [50, 0], [51, 0], [0.3], 1.0, False)
     mem = buf.memory
     assert (mem.num_edges, mem.num_transitions, len(mem)) == (4, 4, 2 + 5)
@@ -297,19 +359,22 @@ def test_authors_code_links_a_timeouts_reset_state_with_action_0():
 def test_bad_rows():
     buf = exact_buffer(n_envs=2)
     with pytest.raises(ValueError, match=r"obs must have shape \(2, 2\)"):
-        buf.add(np.zeros((1, 2)), np.zeros((2, 2)), np.zeros((2, 1)), np.zeros(2), np.zeros(2),
-                [{}, {}])
+        buf.add(np.zeros((1, 2)), np.zeros((2, 2)), np.zeros((2, 1)), np.zeros(2), np.zeros(2), [{}, {}])
     with pytest.raises(ValueError, match="one dict per environment"):
-        buf.add(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 1)), np.zeros(2), np.zeros(2),
-                [{}])
+        buf.add(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 1)), np.zeros(2), np.zeros(2), [{}])
     with pytest.raises(ValueError, match="finite"):
         step(buf, [[0, np.nan], [0, 0]], [[1, 1], [1, 1]], [[0], [0]], [0, 0], [False, False])
 
 
 def test_sb3_passes_optimize_memory_usage_and_gets_the_error():
     with pytest.raises(ValueError, match="optimize_memory_usage"):
-        TD3("MlpPolicy", ENV, replay_buffer_class=GWRReplayBuffer, optimize_memory_usage=True,
-            replay_buffer_kwargs=dict(handle_timeout_termination=False))
+        TD3(
+            "MlpPolicy",
+            ENV,
+            replay_buffer_class=GWRReplayBuffer,
+            optimize_memory_usage=True,
+            replay_buffer_kwargs=dict(handle_timeout_termination=False),
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -320,10 +385,17 @@ def test_sb3_passes_optimize_memory_usage_and_gets_the_error():
 @pytest.mark.parametrize("algo", [TD3, SAC])
 def test_sb3_learns_with_the_buffer(algo, n_envs):
     env = make_vec_env(ENV, n_envs=n_envs, seed=0)
-    model = algo("MlpPolicy", env, replay_buffer_class=GWRReplayBuffer, learning_starts=100,
-                 batch_size=32, seed=0, device="cpu",
-                 replay_buffer_kwargs=dict(activation_threshold=0.95), policy_kwargs=dict(
-                     net_arch=[32, 32]))
+    model = algo(
+        "MlpPolicy",
+        env,
+        replay_buffer_class=GWRReplayBuffer,
+        learning_starts=100,
+        batch_size=32,
+        seed=0,
+        device="cpu",
+        replay_buffer_kwargs=dict(activation_threshold=0.95),
+        policy_kwargs=dict(net_arch=[32, 32]),
+    )
     model.learn(300)
     buf = model.replay_buffer
     assert isinstance(buf, GWRReplayBuffer) and buf.n_envs == n_envs
@@ -354,8 +426,15 @@ def test_the_true_final_observation_is_stored(n_envs):
                 finals[obs] = 0.0 if info["TimeLimit.truncated"] else 1.0
         return True
 
-    model = TD3("MlpPolicy", env, replay_buffer_class=GWRReplayBuffer, learning_starts=10_000,
-                replay_buffer_kwargs=EXACT, seed=0, device="cpu")
+    model = TD3(
+        "MlpPolicy",
+        env,
+        replay_buffer_class=GWRReplayBuffer,
+        learning_starts=10_000,
+        replay_buffer_kwargs=EXACT,
+        seed=0,
+        device="cpu",
+    )
     model.learn(120, callback=record)
     mem = model.replay_buffer.memory
     assert 0.0 in finals.values() and 1.0 in finals.values()
@@ -369,8 +448,16 @@ def test_the_true_final_observation_is_stored(n_envs):
 
 
 def test_save_and_load_replay_buffer_give_the_same_next_batch(tmp_path):
-    model = TD3("MlpPolicy", ENV, replay_buffer_class=GWRReplayBuffer, learning_starts=50,
-                batch_size=16, seed=0, device="cpu", policy_kwargs=dict(net_arch=[16]))
+    model = TD3(
+        "MlpPolicy",
+        ENV,
+        replay_buffer_class=GWRReplayBuffer,
+        learning_starts=50,
+        batch_size=16,
+        seed=0,
+        device="cpu",
+        policy_kwargs=dict(net_arch=[16]),
+    )
     model.learn(120)
     model.save_replay_buffer(tmp_path / "buffer.pkl")
     want = model.replay_buffer.sample(32)
@@ -392,8 +479,9 @@ def test_save_and_load_replay_buffer_give_the_same_next_batch(tmp_path):
 @pytest.mark.parametrize("algo", ["sb3-ddpg", "sb3-td3", "sb3-sac", "TD3"])
 def test_make_sb3_model(algo):
     gwr = dict(activation_threshold=0.9, context_depth=2)
-    model = make_sb3_model(algo, ENV, gwr, seed=4, batch_size=64, discount=0.98, tau=0.01,
-                           learning_starts=7, expl_noise=0.2)
+    model = make_sb3_model(
+        algo, ENV, gwr, seed=4, batch_size=64, discount=0.98, tau=0.01, learning_starts=7, expl_noise=0.2
+    )
     assert type(model).__name__ == algo.removeprefix("sb3-").upper()
     buf = model.replay_buffer
     assert isinstance(buf, GWRReplayBuffer)
@@ -414,8 +502,10 @@ def test_make_sb3_model_fifo_and_errors():
     assert type(model.replay_buffer) is ReplayBuffer and model.replay_buffer.buffer_size == 500
     model.learn(30)
     size, nbytes = memory_stats(model)
-    assert size == 30 and nbytes == sum(getattr(model.replay_buffer, k).nbytes for k in (
-        "observations", "next_observations", "actions", "rewards", "dones", "timeouts"))
+    assert size == 30 and nbytes == sum(
+        getattr(model.replay_buffer, k).nbytes
+        for k in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+    )
     with pytest.raises(ValueError, match="algo must be one of"):
         make_sb3_model("sb3-ppo", ENV, {})
     with pytest.raises(ValueError, match="expl_noise"):
@@ -438,8 +528,9 @@ def test_step_callback_calls_at_multiples():
 
 def test_save_sb3_and_load_sb3_resume_the_run(tmp_path):
     env = make_vec_env(ENV, n_envs=2, seed=0)
-    model = make_sb3_model("sb3-td3", env, {}, seed=0, learning_starts=40, batch_size=16,
-                           policy_kwargs=dict(net_arch=[16]))
+    model = make_sb3_model(
+        "sb3-td3", env, {}, seed=0, learning_starts=40, batch_size=16, policy_kwargs=dict(net_arch=[16])
+    )
     model.learn(80)
     save_sb3(model, tmp_path / "ckpt")
     want = model.replay_buffer.sample(8)
@@ -482,8 +573,9 @@ def test_gym_env_instance_is_accepted():
 def test_sb3_agent_learns_from_a_project_memory(algo, tmp_path):
     env = gym.make(ENV)
     low, high = env.action_space.low, env.action_space.high  # [-3, 3]
-    agent = SB3Agent(algo, 4, 1, low, high, seed=0, discount=0.98, tau=0.01,
-                     policy_kwargs=dict(net_arch=[16]))
+    agent = SB3Agent(
+        algo, 4, 1, low, high, seed=0, discount=0.98, tau=0.01, policy_kwargs=dict(net_arch=[16])
+    )
     assert (agent.model.gamma, agent.model.tau) == (0.98, 0.01)
     memory = GWRReplay(4, 1, seed=0)
     state, _ = env.reset(seed=0)
@@ -501,8 +593,9 @@ def test_sb3_agent_learns_from_a_project_memory(algo, tmp_path):
             state, _ = env.reset()
     assert agent.model._n_updates == 100 and "critic_loss" in losses
     torch.save(agent.state_dict(), tmp_path / "agent.pt")
-    other = SB3Agent(algo, 4, 1, low, high, seed=9, discount=0.98, tau=0.01,
-                     policy_kwargs=dict(net_arch=[16]))
+    other = SB3Agent(
+        algo, 4, 1, low, high, seed=9, discount=0.98, tau=0.01, policy_kwargs=dict(net_arch=[16])
+    )
     other.load_state_dict(torch.load(tmp_path / "agent.pt", weights_only=True))
     probe = np.linspace(-0.1, 0.1, 4, dtype=np.float32)
     assert np.array_equal(other.select_action(probe), agent.select_action(probe))
@@ -518,11 +611,19 @@ def test_sb3_agent_learns_from_a_project_memory(algo, tmp_path):
 def test_sb3_agent_rescales_actions_to_sb3_units(monkeypatch):
     agent = SB3Agent("td3", 2, 2, [-3.0, 0.0], [3.0, 10.0], policy_kwargs=dict(net_arch=[8]))
     seen = []
-    monkeypatch.setattr(agent.model, "train",
-                        lambda gradient_steps, batch_size: seen.append(agent._feed.sample(batch_size)))
+    monkeypatch.setattr(
+        agent.model, "train", lambda gradient_steps, batch_size: seen.append(agent._feed.sample(batch_size))
+    )
     one = np.ones((1, 1), np.float32)
-    agent.update(Batch(np.zeros((1, 2), np.float32), np.array([[3.0, 2.5]], np.float32),
-                       np.ones((1, 2), np.float32), 2 * one, one))
+    agent.update(
+        Batch(
+            np.zeros((1, 2), np.float32),
+            np.array([[3.0, 2.5]], np.float32),
+            np.ones((1, 2), np.float32),
+            2 * one,
+            one,
+        )
+    )
     b = seen[0]
     assert b.actions.tolist() == [[1.0, -0.5]]
     assert (b.rewards.item(), b.dones.item(), b.next_observations.tolist()) == (2.0, 1.0, [[1, 1]])
@@ -537,8 +638,17 @@ def test_sb3_agent_rescales_actions_to_sb3_units(monkeypatch):
 
 
 def _gwr_model(env=ENV, **kw):
-    return TD3("MlpPolicy", env, replay_buffer_class=GWRReplayBuffer, learning_starts=50,
-               batch_size=16, seed=0, device="cpu", policy_kwargs=dict(net_arch=[16]), **kw)
+    return TD3(
+        "MlpPolicy",
+        env,
+        replay_buffer_class=GWRReplayBuffer,
+        learning_starts=50,
+        batch_size=16,
+        seed=0,
+        device="cpu",
+        policy_kwargs=dict(net_arch=[16]),
+        **kw,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -554,14 +664,24 @@ def saved(tmp_path_factory):
     model.learn(120)
     model.save_replay_buffer(tmp / "gwr.pkl")
     model.replay_buffer.memory.save(tmp / "map.npz")
-    plain = TD3("MlpPolicy", ENV, buffer_size=200, learning_starts=1_000, seed=0, device="cpu",
-                policy_kwargs=dict(net_arch=[16]))
+    plain = TD3(
+        "MlpPolicy",
+        ENV,
+        buffer_size=200,
+        learning_starts=1_000,
+        seed=0,
+        device="cpu",
+        policy_kwargs=dict(net_arch=[16]),
+    )
     plain.learn(30)
     plain.save_replay_buffer(tmp / "plain.pkl")
-    save_to_pkl(tmp / "pendulum.pkl", GWRReplayBuffer(10, spaces.Box(-8.0, 8.0, (3,), np.float32),
-                                                      ACT1, device="cpu"))
-    save_to_pkl(tmp / "two_envs.pkl", GWRReplayBuffer(10, model.observation_space, model.action_space,
-                                                      device="cpu", n_envs=2))
+    save_to_pkl(
+        tmp / "pendulum.pkl", GWRReplayBuffer(10, spaces.Box(-8.0, 8.0, (3,), np.float32), ACT1, device="cpu")
+    )
+    save_to_pkl(
+        tmp / "two_envs.pkl",
+        GWRReplayBuffer(10, model.observation_space, model.action_space, device="cpu", n_envs=2),
+    )
     save_to_pkl(tmp / "not_a_buffer.pkl", {"observations": np.zeros(3)})
     GWRReplay(3, 1, seed=0).save(tmp / "map3.npz")
     FIFOReplay(4, 1).save(tmp / "fifo.npz")
@@ -577,18 +697,33 @@ def test_load_replay_buffer_loads_a_buffer_of_the_model(saved):
     assert all((w is None and g is None) or torch.equal(w, g) for w, g in zip(want, got))
 
 
-@pytest.mark.parametrize("name, message", [
-    ("plain.pkl", "'{f}' holds a ReplayBuffer, but this model's buffer is a GWRReplayBuffer: loading it "
-                  "would replace the one with the other (nothing was loaded)"),
-    ("pendulum.pkl", "'{f}' holds a buffer of observations (3,), actions (1,) and 1 environment(s); "
-                     "this model has observations (4,), actions (1,) and 1 (nothing was loaded)"),
-    ("two_envs.pkl", "'{f}' holds a buffer of observations (4,), actions (1,) and 2 environment(s); "
-                     "this model has observations (4,), actions (1,) and 1 (nothing was loaded)"),
-    ("not_a_buffer.pkl", "'{f}' holds a dict, not an SB3 replay buffer (nothing was loaded)"),
-    ("map.npz", "'{f}' is not an SB3 replay-buffer pickle (UnpicklingError: A load persistent id "
-                "instruction was encountered, but no persistent_load function was specified.); a "
-                "GWRReplay .npz (memory.save) loads with model.replay_buffer.load_memory(path)"),
-])
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        (
+            "plain.pkl",
+            "'{f}' holds a ReplayBuffer, but this model's buffer is a GWRReplayBuffer: loading it "
+            "would replace the one with the other (nothing was loaded)",
+        ),
+        (
+            "pendulum.pkl",
+            "'{f}' holds a buffer of observations (3,), actions (1,) and 1 environment(s); "
+            "this model has observations (4,), actions (1,) and 1 (nothing was loaded)",
+        ),
+        (
+            "two_envs.pkl",
+            "'{f}' holds a buffer of observations (4,), actions (1,) and 2 environment(s); "
+            "this model has observations (4,), actions (1,) and 1 (nothing was loaded)",
+        ),
+        ("not_a_buffer.pkl", "'{f}' holds a dict, not an SB3 replay buffer (nothing was loaded)"),
+        (
+            "map.npz",
+            "'{f}' is not an SB3 replay-buffer pickle (UnpicklingError: A load persistent id "
+            "instruction was encountered, but no persistent_load function was specified.); a "
+            "GWRReplay .npz (memory.save) loads with model.replay_buffer.load_memory(path)",
+        ),
+    ],
+)
 def test_load_replay_buffer_refuses_another_buffer_and_changes_nothing(saved, name, message):
     """A plain SB3 buffer silently replaced the map; one of other shapes failed at the next
     learn; an .npz was a bare UnpicklingError."""
@@ -605,8 +740,11 @@ def test_a_plain_model_refuses_a_map(saved):
     tmp, _ = saved
     plain = TD3("MlpPolicy", ENV, buffer_size=200, seed=0, device="cpu", policy_kwargs=dict(net_arch=[16]))
     before = plain.replay_buffer
-    with pytest.raises(ValueError, match=r"holds a GWRReplayBuffer, but this model's buffer is a "
-                                         r"ReplayBuffer"):
+    with pytest.raises(
+        ValueError,
+        match=r"holds a GWRReplayBuffer, but this model's buffer is a "
+        r"ReplayBuffer",
+    ):
         load_replay_buffer(plain, tmp / "gwr.pkl")
     assert plain.replay_buffer is before
     load_replay_buffer(plain, tmp / "plain.pkl")
@@ -625,12 +763,19 @@ def test_load_memory_reads_a_saved_map_without_pickle(saved):
     assert buf.size() == 140
 
 
-@pytest.mark.parametrize("name, error, message", [
-    ("map3.npz", ValueError, "'{f}' holds a map of 3-d states and 1-d actions; this buffer's are 2-d "
-                             "and 1-d (nothing was loaded)"),
-    ("fifo.npz", MemoryFileError, None),  # the memory's own messages (memory/base.py) name the file
-    ("gwr.pkl", MemoryFileError, None),  # a pickle: np.load(allow_pickle=False) refuses it
-])
+@pytest.mark.parametrize(
+    "name, error, message",
+    [
+        (
+            "map3.npz",
+            ValueError,
+            "'{f}' holds a map of 3-d states and 1-d actions; this buffer's are 2-d "
+            "and 1-d (nothing was loaded)",
+        ),
+        ("fifo.npz", MemoryFileError, None),  # the memory's own messages (memory/base.py) name the file
+        ("gwr.pkl", MemoryFileError, None),  # a pickle: np.load(allow_pickle=False) refuses it
+    ],
+)
 def test_load_memory_refuses_another_map_and_changes_nothing(saved, name, error, message):
     tmp, _ = saved
     buf = exact_buffer()

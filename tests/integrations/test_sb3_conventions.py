@@ -29,20 +29,29 @@ def test_an_unknown_keyword_is_a_type_error():
         GWRReplayBuffer(100, OBS2, ACT1, activation_treshold=0.5, zeta=1)
     assert str(err.value).startswith(
         "GWRReplayBuffer.__init__() got an unexpected keyword argument 'activation_treshold' "
-        "(and 'zeta'); the keywords it takes besides SB3's are activation_threshold, ")
+        "(and 'zeta'); the keywords it takes besides SB3's are activation_threshold, "
+    )
     with pytest.raises(ValueError):  # as before: callers that caught a ValueError still do
         GWRReplayBuffer(100, OBS2, ACT1, capacity=10)
     assert issubclass(UnknownKeywordError, TypeError) and issubclass(UnknownKeywordError, ValueError)
 
 
 def test_an_unknown_keyword_through_sb3_is_a_type_error():
-    with pytest.raises(TypeError, match=r"GWRReplayBuffer.__init__\(\) got an unexpected keyword argument 'capacity'"):
-        TD3("MlpPolicy", "InvertedPendulum-v5", replay_buffer_class=GWRReplayBuffer,
-            replay_buffer_kwargs=dict(capacity=10), device="cpu")
+    with pytest.raises(
+        TypeError, match=r"GWRReplayBuffer.__init__\(\) got an unexpected keyword argument 'capacity'"
+    ):
+        TD3(
+            "MlpPolicy",
+            "InvertedPendulum-v5",
+            replay_buffer_class=GWRReplayBuffer,
+            replay_buffer_kwargs=dict(capacity=10),
+            device="cpu",
+        )
 
 
-@pytest.mark.parametrize("name", ["observations", "actions", "rewards", "dones", "timeouts",
-                                  "next_observations"])
+@pytest.mark.parametrize(
+    "name", ["observations", "actions", "rewards", "dones", "timeouts", "next_observations"]
+)
 def test_reading_a_row_array_says_the_map_keeps_no_rows(name: str):
     buf = GWRReplayBuffer(100, OBS2, ACT1)
     with pytest.raises(AttributeError, match=rf"no \.{name}: the map keeps no rows.*in \.memory"):
@@ -53,8 +62,14 @@ def test_reading_a_row_array_says_the_map_keeps_no_rows(name: str):
 
 
 def step(buf: GWRReplayBuffer, obs: Any, next_obs: Any, action: Any, reward: float) -> None:
-    buf.add(np.array([obs], np.float32), np.array([next_obs], np.float32),
-            np.array([action], np.float32), np.array([reward], np.float32), np.array([False]), [{}])
+    buf.add(
+        np.array([obs], np.float32),
+        np.array([next_obs], np.float32),
+        np.array([action], np.float32),
+        np.array([reward], np.float32),
+        np.array([False]),
+        [{}],
+    )
 
 
 @pytest.mark.parametrize("eps_n, exact", [(0.001, False), (0.0, True)])

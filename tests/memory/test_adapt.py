@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mapreplay.memory.adapt import adapt, to_half
+from mapreplay.memory.map.adapt import adapt, to_half
 
 F32, F16 = np.float32, np.float16
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mapreplay.memory.edges import SlabGraph
-from mapreplay.memory.neighbours import NeighbourEdges
+from mapreplay.memory.map.edges import SlabGraph
+from mapreplay.memory.map.neighbours import NeighbourEdges
 
 
 def contents(g: SlabGraph, n: int) -> dict[int, list[tuple[int, int]]]:

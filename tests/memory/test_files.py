@@ -126,8 +126,11 @@ def test_capacities_beyond_the_growth_policy_are_refused(field, at_bound, messag
     back = GWRReplay.load(p)  # the largest capacity the growth policy can give: accepted
     check_invariants(back)
     assert back.nbytes >= mem.nbytes
-    for value, why in ((at_bound + 1, message), (2**24, "more than the growth policy"),
-                       (2**40, "below 2|from 0 to 2147483647")):
+    for value, why in (
+        (at_bound + 1, message),
+        (2**24, "more than the growth policy"),
+        (2**40, "below 2|from 0 to 2147483647"),
+    ):
         claim(value)
         with pytest.raises(MemoryFileError, match=why):
             GWRReplay.load(p)
@@ -271,8 +274,11 @@ def _retype(name, dtype):
 
 
 GWR_DAMAGE = [
-    (_set("w", (3, 1), np.nan), r"array 'w' must be finite and within \+-1.5e\+38; it holds nan at index "
-                                r"\(3, 1\)"),
+    (
+        _set("w", (3, 1), np.nan),
+        r"array 'w' must be finite and within \+-1.5e\+38; it holds nan at index "
+        r"\(3, 1\)",
+    ),
     (_set("ctx", (0, 2, 1), np.inf), r"array 'ctx' must be finite.*inf at index \(0, 2, 1\)"),
     (_set("chain_last", (0, 0), np.nan), "array 'chain_last' must be finite"),
     (_set("chain_context", (0, 0, 0), 2e38), r"array 'chain_context' must be finite and within \+-1.5e\+38"),
@@ -280,10 +286,16 @@ GWR_DAMAGE = [
     (_set("t_reward", 2, -np.inf), "array 't_reward' must be finite.*-inf at index 2"),
     (_set("h", 3, 7.0), r"array 'h' \(habituation\) must lie in \[0, 1\]; it holds 7.0 at index 3"),
     (_set("h", 0, np.nan), r"array 'h' \(habituation\) must lie in \[0, 1\]; it holds nan"),
-    (_set("done", 2, -3.0), r"array 'done' \(done estimates\) must lie in \[0, 1\]; it holds -3.0 at "
-                            "index 2"),
-    (_set("t_count", 0, 0), r"array 't_count' must be at least 1 on every edge \(it counts transitions\); "
-                            "it holds 0"),
+    (
+        _set("done", 2, -3.0),
+        r"array 'done' \(done estimates\) must lie in \[0, 1\]; it holds -3.0 at "
+        "index 2",
+    ),
+    (
+        _set("t_count", 0, 0),
+        r"array 't_count' must be at least 1 on every edge \(it counts transitions\); "
+        "it holds 0",
+    ),
     (_set("t_count", 0, -2), "array 't_count' must be at least 1 on every edge"),
     (_set("t_nbr", 0, 39), "edge tables 't_' point at nodes that do not exist"),
     (_set("t_nbr", 0, -5), "edge tables 't_' point at nodes that do not exist"),
@@ -293,8 +305,11 @@ GWR_DAMAGE = [
     (_set("trans_src", 0, -1), "array 'trans_src' names nodes that do not exist"),
     (_set("trans_src", 0, 5), "array 'trans_src' does not match the edge counts"),
     (_set("chain_prev", 0, 39), "chain 0 points at node 39, which does not exist"),
-    (_set("nb_age", 0, 99), r"array 'nb_age' must lie in \[0, max_edge_age = 3\] on every live edge; it "
-                            "holds 99"),
+    (
+        _set("nb_age", 0, 99),
+        r"array 'nb_age' must lie in \[0, max_edge_age = 3\] on every live edge; it "
+        "holds 99",
+    ),
     (_set("cell_radii", (0, 0), 0.0), "the search cells' radii do not cover their members"),
     (_set("cell_moves", 0, -1), "search cells with a negative count of moves"),
     (_retype("w", np.complex64), "array 'w' has dtype complex64, expected float32"),

@@ -12,9 +12,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from brute import top2
 from mapreplay import GWRReplay
 from mapreplay.memory.base import MemoryFileError
-from mapreplay.memory.gwr import _top2
 
 sys.path.insert(0, str(Path(__file__).parent / "data"))
 import make_v1_fixtures  # noqa: E402  (the stream the format-1 fixtures were made from)
@@ -362,7 +362,7 @@ def test_pruned_search_equals_brute_force():
     C = rng.normal(size=(4, 5)).astype(F32)
     for x in rng.normal(scale=5, size=(300, 5)).astype(F32):
         target = np.concatenate([x[None], C])
-        brute = _top2(fast._dist(target, slice(0, len(fast))), None)
+        brute = top2(fast._dist(target, slice(0, len(fast))), None)
         assert fast._bmus(target) == brute
 
 
@@ -427,8 +427,14 @@ def test_memory_report_by_hand(context_dtype, ctx_bytes):
     """d = 2, A = 1, K = 1: a chain of three far-apart states in a fresh map (capacity 64)
     makes three nodes after the two initial ones and two temporal edges. Each insert r connects
     r-b and r-s and cuts b-s: 0-1 never was, then 2-0 and 3-2 go, leaving 2-1, 3-0, 4-3, 4-2."""
-    mem = GWRReplay(2, 1, activation_threshold=0.5, habituation_threshold=1.0, context_depth=1,
-                    context_dtype=context_dtype)
+    mem = GWRReplay(
+        2,
+        1,
+        activation_threshold=0.5,
+        habituation_threshold=1.0,
+        context_depth=1,
+        context_dtype=context_dtype,
+    )
     place(mem, [0, 0], [0, 1])
     xs = F32([[10, 0], [20, 0], [30, 0]])
     mem.add(xs[0], [0.5], xs[1], 1.0, False)
@@ -447,9 +453,14 @@ def test_memory_report_by_hand(context_dtype, ctx_bytes):
         # (centres and radii float64, head, count, moves int32); two sources
         "search and sampling indexes": 5 * 8 + (2 * 2 * 8 + 2 * 8 + 12) + 2 * 4,
         "chains": 1 * 2 * 4 + 2 * 4,  # the chain's context C_1 and its last next_state
-        "unused capacity": (64 - 5) * (2 * 4 + 2 * ctx_bytes + 2 * 4) + (64 - 2) * 4
-        + (64 - 5) * 8 + (4 - 1) * (2 * 2 * 8 + 2 * 8 + 12)
-        + (64 - 5) * 12 + (len(mem.temporal.nbr) - 2) * slot + (64 - 5) * 4 + (len(nb.age) - nb.count) * 20,
+        "unused capacity": (64 - 5) * (2 * 4 + 2 * ctx_bytes + 2 * 4)
+        + (64 - 2) * 4
+        + (64 - 5) * 8
+        + (4 - 1) * (2 * 2 * 8 + 2 * 8 + 12)
+        + (64 - 5) * 12
+        + (len(mem.temporal.nbr) - 2) * slot
+        + (64 - 5) * 4
+        + (len(nb.age) - nb.count) * 20,
     }
     assert sum(report.values()) == mem.nbytes
 
@@ -565,7 +576,7 @@ def test_pruned_search_equals_brute_force_on_a_dense_map():
     for x in rng.normal(scale=0.05, size=(300, 4)).astype(F32):
         for ctx in (C, rng.normal(scale=0.05, size=C.shape).astype(F32)):
             target = np.concatenate([x[None], ctx])
-            assert mem._bmus(target) == _top2(mem._dist(target, slice(0, len(mem))), None)
+            assert mem._bmus(target) == top2(mem._dist(target, slice(0, len(mem))), None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -585,7 +596,9 @@ def test_format_1_file_migrates_and_continues_as_the_old_code_did():
         mem.add(*tr)
     want = np.load(DATA / "gwr_v1_after.npz")
     assert (len(mem), mem.num_edges, mem.num_transitions) == (
-        int(want["n"]), int(want["edges"]), int(want["transitions"])
+        int(want["n"]),
+        int(want["edges"]),
+        int(want["transitions"]),
     )
     np.testing.assert_array_equal(mem.positions, want["positions"])
     batch = mem.sample(32)
@@ -654,7 +667,7 @@ def test_float16_search_equals_brute_force_on_stored_values():
         order = np.argsort(d, kind="stable")
         target = np.concatenate([x[None], C])
         b, s, _ = mem._bmus(target)
-        assert (b, s, _) == _top2(mem._dist(target, slice(0, n)), None)  # exactly the brute force
+        assert (b, s, _) == top2(mem._dist(target, slice(0, n)), None)  # exactly the brute force
         assert {b, s} == set(order[:2].tolist()) or np.isclose(d[order[1]], d[order[2]], rtol=1e-5)
 
 

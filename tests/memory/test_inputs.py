@@ -13,7 +13,7 @@ from test_gwr import check_invariants, edges, place
 
 from mapreplay import FIFOReplay, GWRReplay, MemoryFileError, ReservoirReplay
 from mapreplay.memory.base import MAX_BATCH
-from mapreplay.memory.distance import brute_force
+from mapreplay.memory.map.search.distance import brute_force
 
 F32 = np.float32
 MEMORIES = [GWRReplay, FIFOReplay, ReservoirReplay]

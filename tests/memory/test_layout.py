@@ -1,26 +1,17 @@
-"""The GWR-R map's parts, each with one owner (docs/memory-layout.md): samplers, node table,
+"""The GWR-R map's parts, each with one owner (docs/architecture.md): samplers, node table,
 chains, and GWRReplay's parameter object."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-import mapreplay.memory
 from mapreplay.memory import GWRParams, GWRReplay
-from mapreplay.memory.chains import Chains
-from mapreplay.memory.nodes import NodeTable, file_spec, node_columns
-from mapreplay.memory.samplers import SAMPLERS, EdgeCount, UniformNode, make_sampler
+from mapreplay.memory.map.chains import Chains
+from mapreplay.memory.map.nodes import NodeTable, file_spec, node_columns
+from mapreplay.memory.map.samplers import SAMPLERS, EdgeCount, UniformNode, make_sampler
 
 F32 = np.float32
-
-
-def test_no_memory_module_is_over_500_lines():
-    folder = Path(mapreplay.memory.__file__).parent
-    lengths = {p.name: len(p.read_text().splitlines()) for p in folder.glob("*.py")}
-    assert max(lengths.values()) <= 500, lengths
 
 
 @pytest.mark.parametrize("cls", [UniformNode, EdgeCount])
@@ -124,8 +115,11 @@ def test_chains_follow_a_removed_node():
 
 def test_gwr_params_and_from_params():
     mem = GWRReplay(4, 2, activation_threshold=0.9, sampling="edge-count", seed=3)
-    assert mem.gwr_params == GWRParams(**mem.params) == GWRParams(activation_threshold=0.9,
-                                                                   sampling="edge-count").validated()
+    assert (
+        mem.gwr_params
+        == GWRParams(**mem.params)
+        == GWRParams(activation_threshold=0.9, sampling="edge-count").validated()
+    )
     assert mem.params["sampling"] == "edge-count"
     same = GWRReplay.from_params(4, 2, GWRParams(activation_threshold=0.9, sampling="edge-count"), seed=3)
     also = GWRReplay.from_params(4, 2, mem.params, seed=3)

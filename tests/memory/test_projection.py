@@ -9,8 +9,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mapreplay import GWRReplay
-from mapreplay.memory.distance import _consider, brute_force
-from mapreplay.memory.projection import (
+from mapreplay.memory.map.search import CellIndex
+from mapreplay.memory.map.search.distance import brute_force, consider
+from mapreplay.memory.map.search.scan import (
     COMPONENTS,
     DIRTY_MAX,
     MIN_CELLS,
@@ -23,7 +24,6 @@ from mapreplay.memory.projection import (
     scan,
     sort_rows,
 )
-from mapreplay.memory.search import CellIndex
 
 F32 = np.float32
 D = 20
@@ -216,7 +216,7 @@ def test_scan_reads_only_the_cells_within_the_bar_and_the_dirty_nodes():
     def run(dirty):
         best = np.array([-1.0, -1.0, np.inf, np.inf])
         for j in (n - 1, n - 2):
-            _consider(j, T, w, ctx32, ctx16, half, alpha, best)
+            consider(j, T, w, ctx32, ctx16, half, alpha, best)
         assert best[3] == 1.25
         drows = np.zeros((len(dirty), 2), F32)
         project_rows(np.array(dirty, np.int64), w, P, drows, np.zeros(1))  # as mark_dirty stores them
@@ -226,7 +226,7 @@ def test_scan_reads_only_the_cells_within_the_bar_and_the_dirty_nodes():
 
     ids, dists = run([])
     assert ids == (n - 2, n - 3) and dists == (0.25, 0.75)
-    snode[0:10] = 99999  # the first cells are never read: a node id there would break _consider
+    snode[0:10] = 99999  # the first cells are never read: a node id there would break consider
     snode[10:40] = 99999
     assert run([])[0] == (n - 2, n - 3)
     snode[:40] = np.arange(40)
@@ -260,8 +260,8 @@ def test_projections_that_overflow_float32_are_always_measured():
     for x in (w[n - 1].astype(np.float64) * 0.999, w[3].astype(np.float64) + 0.25):
         T = x[None]
         best = np.array([-1.0, -1.0, np.inf, np.inf])
-        _consider(0, T, w, ctx32, ctx16, False, alpha, best)
-        _consider(1, T, w, ctx32, ctx16, False, alpha, best)
+        consider(0, T, w, ctx32, ctx16, False, alpha, best)
+        consider(1, T, w, ctx32, ctx16, False, alpha, best)
         scan(T, w, ctx32, ctx16, False, alpha, P, norm[0], geo, shape, cstart, snode, srows,
              np.zeros(0, np.int64), np.zeros((0, 2), F32), 0, n, best)  # fmt: skip
         assert (int(best[0]), int(best[1])) == brute_force(T, w, ctx32, ctx16, False, alpha, n)[:2]

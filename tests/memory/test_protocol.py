@@ -14,8 +14,11 @@ class _NoEndChain:
 
     def add(self, state, action, next_state, reward, done): ...
     def sample(self, batch_size): ...
-    def __len__(self): return 0
+    def __len__(self):
+        return 0
+
     nbytes = 0
+
     def save(self, path): ...
 
 

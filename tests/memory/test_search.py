@@ -9,10 +9,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from brute import top2
 from mapreplay import GWRReplay
-from mapreplay.memory.distance import brute_force
-from mapreplay.memory.gwr import _top2
-from mapreplay.memory.search import MIN_SPLIT
+from mapreplay.memory.map.search import MIN_SPLIT
+from mapreplay.memory.map.search.distance import brute_force
 
 F32 = np.float32
 
@@ -150,4 +150,4 @@ def test_invariants_every_node_in_one_cell_and_radii_bound_it(seed, a_t, eps_b, 
     mem.cells.check(n)  # every node listed once, in the cell it names; counts match
     assert mem.cells.covers(mem._nodes(), n)  # every block of every node within its cell's radius
     for target in _queries(mem, rng, 5, scale):
-        assert mem._bmus(target) == _top2(mem._dist(target, slice(0, n)), None)
+        assert mem._bmus(target) == top2(mem._dist(target, slice(0, n)), None)

@@ -46,7 +46,12 @@ def test_beyond_float16_is_refused_and_changes_nothing(make, field, value):
                                          r"\(storage_dtype='float16'\)") as err:  # fmt: skip
         mem.add(args["state"], args["action"], args["next_state"], 0.0, False)
     assert "\n" not in str(err.value)
-    assert before == (len(mem), mem.nbytes, json.dumps(mem.rng.bit_generator.state), mem.rows.states.tobytes())
+    assert before == (
+        len(mem),
+        mem.nbytes,
+        json.dumps(mem.rng.bit_generator.state),
+        mem.rows.states.tobytes(),
+    )
 
 
 def test_the_compact_fifo_samples_the_plain_ones_batches_in_float16():

@@ -113,7 +113,7 @@ def test_no_neighbour_moves_after_an_update_took_them():
 
 def _two_episodes(variant: str, ends: str) -> GWRReplay:
     """Every input is a node of its own (a_T = 1, h_T = 1); episode 1 is s0 -> s1, episode 2
-    t0 -> t1; episode 1 ends by termination (then end_chain, as mapreplay.train calls it), by a
+    t0 -> t1; episode 1 ends by termination (then end_chain, as mapreplay.training.loop calls it), by a
     truncation (end_chain) or just by a new state."""
     mem = GWRReplay(
         2, 2, activation_threshold=1.0, habituation_threshold=1.0, context_depth=0, variant=variant
@@ -218,7 +218,7 @@ def stream():
 
 def _grow(stream, variant: str, a_t: float, h_t: float) -> GWRReplay:
     mem = GWRReplay(4, 1, activation_threshold=a_t, habituation_threshold=h_t, variant=variant, seed=0)
-    for s, a, s2, r, te, tr in zip(*stream.values()):  # as mapreplay.train feeds it
+    for s, a, s2, r, te, tr in zip(*stream.values()):  # as mapreplay.training.loop feeds it
         mem.add(s, a, s2, float(r), float(te))
         if te or tr:
             mem.end_chain()

@@ -1,4 +1,4 @@
-"""``Agent``: all the training loop needs from a learner (:func:`mapreplay.train.make_agent`
+"""``Agent``: all the training loop needs from a learner (:func:`mapreplay.training.plumbing.make_agent`
 returns one): the paper's :class:`~mapreplay.agents.DDPG` and the SB3 learners alike."""
 
 from __future__ import annotations

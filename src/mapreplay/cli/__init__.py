@@ -4,7 +4,7 @@ One tyro subcommand per command, each a dataclass whose fields are its flags: ``
 ``compare`` in :mod:`mapreplay.cli.train`, ``demo``, ``bench``, ``inspect`` and ``show`` in
 :mod:`mapreplay.cli.tools`, ``sweep`` and ``plot`` in :mod:`mapreplay.cli.experiments`. ``mapreplay
 COMMAND --help`` lists every flag of a command. Bad arguments end with one line on stderr,
-``mapreplay: error: ...``, and exit code 2 (:mod:`mapreplay.cli._args`)."""
+``mapreplay: error: ...``, and exit code 2 (:mod:`mapreplay.cli.args`)."""
 
 from __future__ import annotations
 
@@ -18,23 +18,27 @@ import tyro
 
 from mapreplay.cli import experiments, tools
 from mapreplay.cli import train as train_commands
-from mapreplay.cli._args import HELP, UsageError, check, error, run_tyro
+from mapreplay.cli.args import HELP, UsageError, check, error, run_tyro
 from mapreplay.cli.train import EXIT_INTERRUPTED, parse_train_args, print_comparison
 
 __all__ = ["COMMANDS", "UsageError", "main", "parse_train_args", "print_comparison", "run_command"]
 
 EXIT_USAGE = 2
 COMMANDS: dict[str, Any] = {**train_commands.COMMANDS, **tools.COMMANDS, **experiments.COMMANDS}
-COMMANDS = {name: COMMANDS[name] for name in
-            ("train", "compare", "demo", "bench", "sweep", "plot", "inspect", "show")}
-# ``mapreplay sweep`` and ``plot`` are also programs of their own (``python -m mapreplay.sweep``,
-# ``mapreplay.plots.main``), whose ``main`` returns the exit status, --help's 0 included
+COMMANDS = {
+    name: COMMANDS[name] for name in ("train", "compare", "demo", "bench", "sweep", "plot", "inspect", "show")
+}
+# ``mapreplay sweep`` and ``plot`` return their own exit status (0 all finished, 1 some failed or
+# left out, 2 bad arguments), --help's 0 included (run_command)
 PROGRAMS = ("sweep", "plot")
 
-Command: Any = functools.reduce(operator.or_, [
-    Annotated[cls, tyro.conf.subcommand(name, description=" ".join((cls.__doc__ or "").split()))]
-    for name, cls in COMMANDS.items()
-])
+Command: Any = functools.reduce(
+    operator.or_,
+    [
+        Annotated[cls, tyro.conf.subcommand(name, description=" ".join((cls.__doc__ or "").split()))]
+        for name, cls in COMMANDS.items()
+    ],
+)
 DESCRIPTION = """\
 Map-based experience replay (GWR-R): train, compare, sweep, plot, inspect and draw.
   mapreplay train --env InvertedPendulum-v5 --memory gwr --activation-threshold 0.96

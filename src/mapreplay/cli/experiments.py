@@ -1,5 +1,5 @@
-"""``mapreplay sweep`` and ``mapreplay plot``: grids of runs (:mod:`mapreplay.sweep`) and the
-paper's figures and tables from run folders (:mod:`mapreplay.plots`), imported only when run
+"""``mapreplay sweep`` and ``mapreplay plot``: grids of runs (:mod:`mapreplay.experiments.sweep`) and the
+paper's figures and tables from run folders (:mod:`mapreplay.plots.make`), imported only when run
 (Ray and matplotlib are slow to import)."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from typing import Annotated, Any
 
 import tyro
 
-from mapreplay.cli._args import UsageError
-from mapreplay.sweep import DEFAULT_STORAGE, MAX_RAY_TEMP_LEN
+from mapreplay.cli.args import UsageError
+from mapreplay.experiments.sweep import DEFAULT_STORAGE, MAX_RAY_TEMP_LEN
 
 Flag = tyro.conf.FlagCreatePairsOff[bool]
 
@@ -41,8 +41,12 @@ class Sweep:
     """Retries of a failed trial (it resumes from its checkpoint)."""
     dry_run: Flag = False
     """List what would run, run nothing."""
-    ray_temp_dir: Annotated[Path | None, tyro.conf.arg(
-        help=f"Ray's temp dir (at most {MAX_RAY_TEMP_LEN} characters; default $TMPDIR/mr-<hash>, or /tmp/mr-<hash> where that is too long).")] = None
+    ray_temp_dir: Annotated[
+        Path | None,
+        tyro.conf.arg(
+            help=f"Ray's temp dir (at most {MAX_RAY_TEMP_LEN} characters; default $TMPDIR/mr-<hash>, or /tmp/mr-<hash> where that is too long)."
+        ),
+    ] = None
     quiet: Flag = False
     """Less of Ray Tune's progress output."""
 
@@ -58,7 +62,7 @@ class Sweep:
         return rc
 
     def _sweep(self) -> int:
-        from mapreplay import sweep as sw
+        from mapreplay.experiments import sweep as sw
 
         if self.address and self.num_cpus:
             raise UsageError("--num-cpus is for a local Ray; a cluster has the CPUs it has")
@@ -109,7 +113,7 @@ class Plot:
     for each environment and setting no run folder has (runs whose folders are not kept)."""
 
     def run(self, given: Mapping[str, str], rest: Sequence[str]) -> int:
-        from mapreplay.plots import make_report
+        from mapreplay.plots.make import make_report
 
         try:
             files = make_report(self.results_dir, self.out, archive=self.archive)

@@ -14,8 +14,8 @@ from typing import Annotated, Any, Literal
 
 import tyro
 
-from mapreplay.cli._args import HELP, UsageError
-from mapreplay.show import HEIGHT, MAX_EDGES, WIDTH
+from mapreplay.cli.args import HELP, UsageError
+from mapreplay.plots.show import HEIGHT, MAX_EDGES, WIDTH
 
 MemoryPath = Annotated[tyro.conf.Positional[Path], tyro.conf.arg(metavar="PATH")]
 
@@ -42,22 +42,25 @@ class Demo:
             raise UsageError(f"--steps must be a positive integer; got {self.steps}")
         import gymnasium as gym
 
-        from mapreplay.threads import limit_threads
+        from mapreplay.common.threads import limit_threads
 
         limit_threads(1)  # as a training run: one BLAS thread
 
-        from mapreplay.config import TrainConfig, env_spaces, make_memory
-        from mapreplay.memory.params import GWRParams
+        from mapreplay.memory.map.params import GWRParams
+        from mapreplay.training.config import TrainConfig, env_spaces, make_memory
 
-        cfg = TrainConfig(env=self.env, gwr=GWRParams(activation_threshold=self.activation_threshold),
-                          seed=self.seed)
+        cfg = TrainConfig(
+            env=self.env, gwr=GWRParams(activation_threshold=self.activation_threshold), seed=self.seed
+        )
         try:
             cfg.validate(check_env=False)
             d, a = env_spaces(self.env)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
-        mems = {"gwr": make_memory(cfg, d, a),
-                "fifo": make_memory(dataclasses.replace(cfg, memory="fifo"), d, a)}
+        mems = {
+            "gwr": make_memory(cfg, d, a),
+            "fifo": make_memory(dataclasses.replace(cfg, memory="fifo"), d, a),
+        }
         env = gym.make(self.env)
         env.action_space.seed(self.seed)
         s, _ = env.reset(seed=self.seed)
@@ -77,13 +80,19 @@ class Demo:
         env.close()
         g, f = mems["gwr"], mems["fifo"]
         print(f"{self.env}: {self.steps} random-policy steps in {episodes} episodes")
-        print(f"  GWR-R (a_T {self.activation_threshold}): {len(g):6d} nodes  {mb(g.nbytes):>10s}"
-              f"  add {1e6 * t_add['gwr'] / self.steps:6.1f} us/step")
-        print(f"  FIFO:                  {len(f):6d} rows   {mb(f.nbytes):>10s}"
-              f"  add {1e6 * t_add['fifo'] / self.steps:6.1f} us/step")
+        print(
+            f"  GWR-R (a_T {self.activation_threshold}): {len(g):6d} nodes  {mb(g.nbytes):>10s}"
+            f"  add {1e6 * t_add['gwr'] / self.steps:6.1f} us/step"
+        )
+        print(
+            f"  FIFO:                  {len(f):6d} rows   {mb(f.nbytes):>10s}"
+            f"  add {1e6 * t_add['fifo'] / self.steps:6.1f} us/step"
+        )
         print(f"  GWR-R / FIFO: {len(g) / len(f):.2f} in size, {g.nbytes / f.nbytes:.2f} in bytes")
-        print("Next: `mapreplay train` (the paper's InvertedPendulum run, GWR-R at a_T 0.95) "
-              "or `make run` (GWR-R and FIFO side by side).")
+        print(
+            "Next: `mapreplay train` (the paper's InvertedPendulum run, GWR-R at a_T 0.95) "
+            "or `make run` (GWR-R and FIFO side by side)."
+        )
         return 0
 
 
@@ -102,8 +111,10 @@ class Bench:
     recorded stream of your states fed into GWR-R). Every argument
     after its name is the benchmark's own (mapreplay bench memory --help)."""
 
-    benchmark: Annotated[tyro.conf.Positional[Literal["memory", "overhead", "context-dtype", "stream"]],
-                         tyro.conf.arg(metavar="BENCHMARK")]
+    benchmark: Annotated[
+        tyro.conf.Positional[Literal["memory", "overhead", "context-dtype", "stream"]],
+        tyro.conf.arg(metavar="BENCHMARK"),
+    ]
     """Which benchmark: memory, overhead, context-dtype or stream; its own flags follow."""
 
     @staticmethod
@@ -170,11 +181,17 @@ class Show:
     """Temporal edges drawn at most, the most visited."""
 
     def run(self, given: Mapping[str, str], rest: Sequence[str]) -> int:
-        from mapreplay.show import draw
+        from mapreplay.plots.show import draw
 
         try:
-            out = draw(self.path, self.out, self.dims, width=self.size[0], height=self.size[1],
-                       max_edges=self.max_edges)
+            out = draw(
+                self.path,
+                self.out,
+                self.dims,
+                width=self.size[0],
+                height=self.size[1],
+                max_edges=self.max_edges,
+            )
         except (FileNotFoundError, ValueError) as exc:  # MemoryFileError is a ValueError
             raise UsageError(str(exc).splitlines()[0]) from None
         print(f"wrote {out}")

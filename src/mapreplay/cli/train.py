@@ -13,10 +13,10 @@ from typing import Annotated, Any, Literal
 
 import tyro
 
-from mapreplay.cli._args import UsageError, parse
+from mapreplay.cli.args import UsageError, parse
 from mapreplay.cli.tools import mb
-from mapreplay.config import TrainConfig
-from mapreplay.rundir import (
+from mapreplay.training.config import TrainConfig
+from mapreplay.training.rundir import (
     METRICS_FILE,
     SUMMARY_FILE,
     TIME_KEYS,
@@ -65,8 +65,8 @@ class Train(TrainConfig):
         return list(args), []
 
     def run(self, given: Mapping[str, str], rest: Sequence[str]) -> int:
-        from mapreplay.runlock import RunLockedError
-        from mapreplay.train import TrainingInterrupted, load_config, resume, train
+        from mapreplay.training.loop import TrainingInterrupted, load_config, resume, train
+        from mapreplay.training.runlock import RunLockedError
 
         if self.resume is None:
             cfg = _validated(_config(self))
@@ -81,14 +81,18 @@ class Train(TrainConfig):
         for field, flag in given.items():
             if field not in ("resume", "progress"):
                 raise UsageError(
-                    f"--resume continues a run with its own settings; {flag!r} cannot be given with it")
+                    f"--resume continues a run with its own settings; {flag!r} cannot be given with it"
+                )
         try:
             load_config(self.resume)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
         try:  # "resuming ..." once the run folder has been checked: an error is the only line
-            out = resume(self.resume, progress=self.progress if "progress" in given else None,
-                         log=lambda msg: print(f"mapreplay: {msg}", file=sys.stderr, flush=True))
+            out = resume(
+                self.resume,
+                progress=self.progress if "progress" in given else None,
+                log=lambda msg: print(f"mapreplay: {msg}", file=sys.stderr, flush=True),
+            )
         except TrainingInterrupted as exc:
             return _interrupted(exc)
         except (ValueError, RunLockedError) as exc:  # a damaged run folder; one being trained
@@ -145,24 +149,33 @@ class Compare(TrainConfig):
 
     @staticmethod
     def prepare(args: Sequence[str]) -> tuple[list[str], list[str]]:
-        for flag, why in (("--memory", "compare runs both memories; leave out --memory"),
-                          ("--run-name", "compare names its two run folders itself; leave out --run-name")):
+        for flag, why in (
+            ("--memory", "compare runs both memories; leave out --memory"),
+            ("--run-name", "compare names its two run folders itself; leave out --run-name"),
+        ):
             if any(a == flag or a.startswith(flag + "=") for a in args):
                 raise UsageError(why)
         return list(args), []
 
     def run(self, given: Mapping[str, str], rest: Sequence[str]) -> int:
-        from mapreplay.rundir import env_slug
-        from mapreplay.sweep import LocalBackend, Trial, trial_payload
-        from mapreplay.sweep import Sweep as Grid
+        from mapreplay.experiments.sweep import LocalBackend, Trial, trial_payload
+        from mapreplay.experiments.sweep import Sweep as Grid
+        from mapreplay.training.rundir import env_slug
 
         cfg = _validated(_config(self))
         stamp = int(time.time())
         names = {m: f"{env_slug(cfg.env)}__{m}__{cfg.seed}__{stamp}" for m in COMPARED}
         dirs = {m: Path(cfg.runs_dir) / n for m, n in names.items()}
-        trials = [Trial(m, cfg.env, cfg.seed, dataclasses.replace(cfg, memory=m, run_name=names[m],
-                                                                  progress=False).to_dict(), dirs[m])
-                  for m in COMPARED]
+        trials = [
+            Trial(
+                m,
+                cfg.env,
+                cfg.seed,
+                dataclasses.replace(cfg, memory=m, run_name=names[m], progress=False).to_dict(),
+                dirs[m],
+            )
+            for m in COMPARED
+        ]
         print(
             f"mapreplay compare: {cfg.env}, {cfg.max_timesteps} steps, seed {cfg.seed}, "
             f"a_T {cfg.gwr.activation_threshold}; runs in {cfg.runs_dir}/",
@@ -180,8 +193,7 @@ class Compare(TrainConfig):
                 trial_payload(t, meta=None) for t in trials], phase=1)  # fmt: skip
         echo()
         if out.interrupted:
-            print("mapreplay: compare stopped; each run saved a checkpoint. Continue with:",
-                  file=sys.stderr)
+            print("mapreplay: compare stopped; each run saved a checkpoint. Continue with:", file=sys.stderr)
             for d in dirs.values():
                 print(f"  mapreplay train --resume {d}", file=sys.stderr)
             return EXIT_INTERRUPTED
@@ -214,8 +226,9 @@ def _echo_new_rows(mem: str, run_dir: Path, seen: int, t0: float) -> int:
     return max(seen, len(rows))
 
 
-def print_comparison(gwr_dir: Path, fifo_dir: Path, elapsed: float | None = None,
-                     time_split: bool = False) -> None:
+def print_comparison(
+    gwr_dir: Path, fifo_dir: Path, elapsed: float | None = None, time_split: bool = False
+) -> None:
     """The side-by-side summary of a GWR-R and a FIFO run with the GWR-R / FIFO ratios
     (``time_split``: each part of the wall time, not only the memory's)."""
     g, f = read_summary(Path(gwr_dir)), read_summary(Path(fifo_dir))
@@ -224,25 +237,47 @@ def print_comparison(gwr_dir: Path, fifo_dir: Path, elapsed: float | None = None
         return f"{a / b:.2f}" if b else "n/a"
 
     rows = [
-        ("final return", f"{g['final_return']:.1f}", f"{f['final_return']:.1f}",
-         ratio(g["final_return"], f["final_return"])),
-        ("mean return (all evaluations)", f"{g['mean_return']:.1f}", f"{f['mean_return']:.1f}",
-         ratio(g["mean_return"], f["mean_return"])),
-        ("memory size (nodes / rows)", str(g["memory_size"]), str(f["memory_size"]),
-         ratio(g["memory_size"], f["memory_size"])),
-        ("memory bytes", mb(g["memory_bytes"]), mb(f["memory_bytes"]),
-         ratio(g["memory_bytes"], f["memory_bytes"])),
-        ("wall time", f"{g['wall_s']:.0f} s", f"{f['wall_s']:.0f} s",
-         ratio(g["wall_s"], f["wall_s"])),
+        (
+            "final return",
+            f"{g['final_return']:.1f}",
+            f"{f['final_return']:.1f}",
+            ratio(g["final_return"], f["final_return"]),
+        ),
+        (
+            "mean return (all evaluations)",
+            f"{g['mean_return']:.1f}",
+            f"{f['mean_return']:.1f}",
+            ratio(g["mean_return"], f["mean_return"]),
+        ),
+        (
+            "memory size (nodes / rows)",
+            str(g["memory_size"]),
+            str(f["memory_size"]),
+            ratio(g["memory_size"], f["memory_size"]),
+        ),
+        (
+            "memory bytes",
+            mb(g["memory_bytes"]),
+            mb(f["memory_bytes"]),
+            ratio(g["memory_bytes"], f["memory_bytes"]),
+        ),
+        ("wall time", f"{g['wall_s']:.0f} s", f"{f['wall_s']:.0f} s", ratio(g["wall_s"], f["wall_s"])),
     ]
     if time_split:
         gs, fs = g["time_split_s"], f["time_split_s"]
-        rows += [(f"  of which {key[:-2]}", f"{gs[key]:.1f} s", f"{fs[key]:.1f} s", ratio(gs[key], fs[key]))
-                 for key in TIME_KEYS]
+        rows += [
+            (f"  of which {key[:-2]}", f"{gs[key]:.1f} s", f"{fs[key]:.1f} s", ratio(gs[key], fs[key]))
+            for key in TIME_KEYS
+        ]
     else:
-        rows.append(("  of which memory add+sample",
-                     f"{g['time_split_s']['mem_add_s'] + g['time_split_s']['mem_sample_s']:.0f} s",
-                     f"{f['time_split_s']['mem_add_s'] + f['time_split_s']['mem_sample_s']:.0f} s", ""))
+        rows.append(
+            (
+                "  of which memory add+sample",
+                f"{g['time_split_s']['mem_add_s'] + g['time_split_s']['mem_sample_s']:.0f} s",
+                f"{f['time_split_s']['mem_add_s'] + f['time_split_s']['mem_sample_s']:.0f} s",
+                "",
+            )
+        )
     print()
     print(f"{g['env']}, {g['timesteps']} steps, seed {g['seed']}")
     print(f"{'':32s}{'GWR-R':>12s}{'FIFO':>12s}{'GWR-R/FIFO':>12s}")

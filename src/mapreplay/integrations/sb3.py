@@ -42,13 +42,24 @@ except ImportError as exc:  # the sb3 extra is optional
     ) from exc
 
 from mapreplay.memory.gwr import GWRReplay
-from mapreplay.memory.params import GWR_KEYS
+from mapreplay.memory.map.params import GWR_KEYS
 
-__all__ = ["ALGOS", "GWR_KEYWORDS", "GWRReplayBuffer", "SB3Agent", "StepCallback",  # noqa: F822
-           "UnknownKeywordError", "algo_class", "load_replay_buffer", "load_sb3", "make_sb3_model",
-           "memory_stats", "save_sb3"]
+__all__ = [
+    "ALGOS",
+    "GWR_KEYWORDS",
+    "GWRReplayBuffer",
+    "SB3Agent",
+    "StepCallback",  # noqa: F822
+    "UnknownKeywordError",
+    "algo_class",
+    "load_replay_buffer",
+    "load_sb3",
+    "make_sb3_model",
+    "memory_stats",
+    "save_sb3",
+]
 
-# the GWRReplay keywords the buffer accepts: GWRParams's (mapreplay.memory.params), and the seed
+# the GWRReplay keywords the buffer accepts: GWRParams's (mapreplay.memory.map.params), and the seed
 GWR_KEYWORDS: tuple[str, ...] = (*GWR_KEYS, "seed")
 
 # ReplayBuffer's row arrays: the map has none
@@ -63,15 +74,18 @@ class UnknownKeywordError(TypeError, ValueError):
 def unknown_keyword_message(cls: str, unknown: list[str], valid: tuple[str, ...]) -> str:
     """Python's own wording for an unknown keyword (SB3's tests match it), then what is taken."""
     more = f" (and {', '.join(map(repr, unknown[1:]))})" if len(unknown) > 1 else ""
-    return (f"{cls}.__init__() got an unexpected keyword argument {unknown[0]!r}{more}; "
-            f"the keywords it takes besides SB3's are {', '.join(valid)}")
+    return (
+        f"{cls}.__init__() got an unexpected keyword argument {unknown[0]!r}{more}; "
+        f"the keywords it takes besides SB3's are {', '.join(valid)}"
+    )
 
 
 def _no_rows(name: str) -> property:
     def get(self: Any) -> Any:
         raise AttributeError(
             f"GWRReplayBuffer has no .{name}: the map keeps no rows of transitions; they are in "
-            f".memory (a GWRReplay: its nodes, temporal edges and sample())")
+            f".memory (a GWRReplay: its nodes, temporal edges and sample())"
+        )
 
     return property(get, doc="Not kept: reading it raises AttributeError (see ``memory``).")
 
@@ -120,15 +134,17 @@ class GWRReplayBuffer(ReplayBuffer):
         if optimize_memory_usage:
             raise ValueError(
                 "GWRReplayBuffer does not support optimize_memory_usage=True: the map stores "
-                "states as nodes, not consecutive rows; leave it False")
+                "states as nodes, not consecutive rows; leave it False"
+            )
         if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
             raise ValueError(f"n_envs must be a positive integer; got {n_envs!r}")
         unknown = sorted(set(gwr_kwargs) - set(GWR_KEYWORDS))
         if unknown:
             raise UnknownKeywordError(unknown_keyword_message("GWRReplayBuffer", unknown, GWR_KEYWORDS))
         # BaseBuffer only: ReplayBuffer.__init__ would allocate buffer_size rows per field
-        super(ReplayBuffer, self).__init__(buffer_size, observation_space, action_space,
-                                           device, n_envs=int(n_envs))
+        super(ReplayBuffer, self).__init__(
+            buffer_size, observation_space, action_space, device, n_envs=int(n_envs)
+        )
         self.optimize_memory_usage = False
         self.handle_timeout_termination = bool(handle_timeout_termination)
         self._gwr_kwargs = dict(gwr_kwargs)
@@ -187,8 +203,7 @@ class GWRReplayBuffer(ReplayBuffer):
         self.timings["mem_sample_s"] += time.perf_counter() - t0
         return out
 
-    def _get_samples(self, batch_inds: np.ndarray,
-                     env: VecNormalize | None = None) -> ReplayBufferSamples:
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> ReplayBufferSamples:
         raise NotImplementedError("GWRReplayBuffer has no row indices: use sample(batch_size)")
 
     def size(self) -> int:
@@ -219,7 +234,8 @@ class GWRReplayBuffer(ReplayBuffer):
             raise ValueError(
                 f"{os.fspath(path)!r} holds a map of {memory.state_dim}-d states and "
                 f"{memory.action_dim}-d actions; this buffer's are {want[0]}-d and {want[1]}-d "
-                "(nothing was loaded)")
+                "(nothing was loaded)"
+            )
         for i in range(self.n_envs):
             memory.end_chain(i)
         self.memory = memory
@@ -231,28 +247,35 @@ class GWRReplayBuffer(ReplayBuffer):
 def _check_spaces(observation_space: Any, action_space: Any) -> tuple[int, int]:
     """``(state_dim, action_dim)``, or a ``ValueError`` saying why the map cannot hold them."""
     if isinstance(observation_space, spaces.Dict):
-        raise ValueError("GWRReplayBuffer cannot hold Dict observations (a map node is one "
-                         "vector): flatten them, e.g. gymnasium.wrappers.FlattenObservation")
+        raise ValueError(
+            "GWRReplayBuffer cannot hold Dict observations (a map node is one "
+            "vector): flatten them, e.g. gymnasium.wrappers.FlattenObservation"
+        )
     if not isinstance(observation_space, spaces.Box):
         raise ValueError(f"GWRReplayBuffer needs a Box observation space; got {observation_space}")
     if is_image_space(observation_space) or len(observation_space.shape) >= 3:
-        raise ValueError("GWRReplayBuffer cannot hold image observations (shape "
-                         f"{observation_space.shape}): the map compares states by Euclidean "
-                         "distance; use vector observations or learned features")
+        raise ValueError(
+            "GWRReplayBuffer cannot hold image observations (shape "
+            f"{observation_space.shape}): the map compares states by Euclidean "
+            "distance; use vector observations or learned features"
+        )
     if len(observation_space.shape) != 1:
-        raise ValueError("GWRReplayBuffer needs 1-d observations; got shape "
-                         f"{observation_space.shape} (gymnasium.wrappers.FlattenObservation)")
+        raise ValueError(
+            "GWRReplayBuffer needs 1-d observations; got shape "
+            f"{observation_space.shape} (gymnasium.wrappers.FlattenObservation)"
+        )
     if not isinstance(action_space, spaces.Box) or len(action_space.shape) != 1:
-        raise ValueError("GWRReplayBuffer needs a 1-d Box action space (continuous actions, "
-                         f"as DDPG, TD3 and SAC use); got {action_space}")
+        raise ValueError(
+            "GWRReplayBuffer needs a 1-d Box action space (continuous actions, "
+            f"as DDPG, TD3 and SAC use); got {action_space}"
+        )
     return int(observation_space.shape[0]), int(action_space.shape[0])
 
 
 def _rows(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
     arr = np.asarray(value)
     if arr.size != int(np.prod(shape)):
-        raise ValueError(f"{name} must have shape {shape} (one row per environment); "
-                         f"got shape {arr.shape}")
+        raise ValueError(f"{name} must have shape {shape} (one row per environment); got shape {arr.shape}")
     return arr.reshape(shape)
 
 
@@ -297,15 +320,21 @@ def make_sb3_model(
     if not (isinstance(expl_noise, (int, float)) and np.isfinite(expl_noise) and expl_noise >= 0):
         raise ValueError(f"expl_noise must be a finite number >= 0; got {expl_noise!r}")
     kwargs: dict[str, Any] = dict(algo_kwargs)
-    for key, value in (("batch_size", batch_size), ("gamma", discount), ("tau", tau),
-                       ("learning_starts", learning_starts), ("learning_rate", learning_rate)):
+    for key, value in (
+        ("batch_size", batch_size),
+        ("gamma", discount),
+        ("tau", tau),
+        ("learning_starts", learning_starts),
+        ("learning_rate", learning_rate),
+    ):
         if value is not None:
             kwargs[key] = value
     if memory_kwargs is not None:
         kwargs["replay_buffer_class"] = GWRReplayBuffer
         kwargs["replay_buffer_kwargs"] = {"seed": seed, **memory_kwargs}
-    model = cls("MlpPolicy", env, buffer_size=buffer_size, seed=seed, device=device,
-                          verbose=verbose, **kwargs)
+    model = cls(
+        "MlpPolicy", env, buffer_size=buffer_size, seed=seed, device=device, verbose=verbose, **kwargs
+    )
     if name != "sac" and expl_noise > 0:
         act_dim = get_action_dim(model.action_space)  # vectorised per env by SB3 in learn()
         model.action_noise = NormalActionNoise(np.zeros(act_dim), np.full(act_dim, float(expl_noise)))
@@ -371,23 +400,27 @@ def load_replay_buffer(model: OffPolicyAlgorithm, path: str | os.PathLike[str]) 
         why = " ".join(f"{type(exc).__name__}: {exc}".split())[:160]
         raise ValueError(
             f"{name!r} is not an SB3 replay-buffer pickle ({why}); a GWRReplay .npz "
-            "(memory.save) loads with model.replay_buffer.load_memory(path)") from exc
+            "(memory.save) loads with model.replay_buffer.load_memory(path)"
+        ) from exc
     current = model.replay_buffer
     if not isinstance(loaded, ReplayBuffer):
-        raise ValueError(f"{name!r} holds a {type(loaded).__name__}, not an SB3 replay buffer "
-                         "(nothing was loaded)")
+        raise ValueError(
+            f"{name!r} holds a {type(loaded).__name__}, not an SB3 replay buffer (nothing was loaded)"
+        )
     if isinstance(current, GWRReplayBuffer) != isinstance(loaded, GWRReplayBuffer):
         have = type(current).__name__ if current is not None else "none"
         raise ValueError(
             f"{name!r} holds a {type(loaded).__name__}, but this model's buffer is a {have}: "
-            "loading it would replace the one with the other (nothing was loaded)")
+            "loading it would replace the one with the other (nothing was loaded)"
+        )
     got = (loaded.observation_space.shape, loaded.action_space.shape, loaded.n_envs)
     want = (model.observation_space.shape, model.action_space.shape, model.n_envs)
     if got != want:
         raise ValueError(
             f"{name!r} holds a buffer of observations {got[0]}, actions {got[1]} and "
             f"{got[2]} environment(s); this model has observations {want[0]}, actions {want[1]} "
-            f"and {want[2]} (nothing was loaded)")
+            f"and {want[2]} (nothing was loaded)"
+        )
     if isinstance(loaded, HerReplayBuffer):  # the rest of SB3's load_replay_buffer
         if model.env is None:
             raise ValueError("a HerReplayBuffer needs the model's environment: load the model with env=")
@@ -397,8 +430,7 @@ def load_replay_buffer(model: OffPolicyAlgorithm, path: str | os.PathLike[str]) 
     model.replay_buffer.device = model.device  # as SB3's load_replay_buffer does (GH#1561)
 
 
-def load_sb3(algo: str, folder: str | os.PathLike[str], env: Any,
-             device: str = "cpu") -> OffPolicyAlgorithm:
+def load_sb3(algo: str, folder: str | os.PathLike[str], env: Any, device: str = "cpu") -> OffPolicyAlgorithm:
     """The model :func:`save_sb3` wrote into ``folder``, on ``env``, with its replay buffer.
     Continue with ``model.learn(n, reset_num_timesteps=False)``. SB3 resets ``env`` then (it
     keeps no observation of a loaded model), so every environment's episode in progress ends:

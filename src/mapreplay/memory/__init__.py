@@ -6,7 +6,7 @@ from mapreplay.memory.budget import parse_bytes
 from mapreplay.memory.coverage import CoverageReplay
 from mapreplay.memory.fifo import FIFOReplay
 from mapreplay.memory.gwr import GWRReplay
-from mapreplay.memory.params import GWRParams
+from mapreplay.memory.map.params import GWRParams
 from mapreplay.memory.reservoir import ReservoirReplay
 
 __all__ = [

@@ -181,5 +181,8 @@ def row_limit(dtype: np.dtype) -> tuple[float | None, str]:
     """The bound ``check_vector`` applies to a row memory's states and actions in ``dtype``, and
     why (None: float32's own range, which every finite float32 is within)."""
     if dtype == np.float16:
-        return FLOAT16_MAX, ", the largest float16 (storage_dtype='float16'); scale the values or store float32"
+        return (
+            FLOAT16_MAX,
+            ", the largest float16 (storage_dtype='float16'); scale the values or store float32",
+        )
     return None, ""

@@ -34,10 +34,10 @@ from typing import Any, Literal
 import numba
 import numpy as np
 
-from mapreplay.memory import gwr_file
 from mapreplay.memory.base import Batch, MemoryFile, MemoryFileError, check_batch_size, header_int
 from mapreplay.memory.checks import is_integer
 from mapreplay.memory.gwr import GWRReplay
+from mapreplay.memory.map import gwr_file
 from mapreplay.memory.node_rows import NodeRows
 from mapreplay.memory.row_memory import RowMemory, header_ints
 from mapreplay.memory.rows import Rows
@@ -146,7 +146,9 @@ class CoverageReplay(RowMemory):
                     max_nodes=self._max_nodes_arg)  # fmt: skip
         self.max_nodes = self._max_nodes_arg or default_max_nodes(self.capacity)
         if self.max_nodes > self.capacity:
-            raise ValueError(f"max_nodes ({self.max_nodes}) must not exceed the capacity ({self.capacity} rows)")
+            raise ValueError(
+                f"max_nodes ({self.max_nodes}) must not exceed the capacity ({self.capacity} rows)"
+            )
         self.seen = 0  # transitions added so far
         self.merges = 0  # times the map made room for a node by merging two
         self.rows = Rows(self.state_dim, self.action_dim, self.capacity, dtype=self.dtype)
@@ -351,8 +353,13 @@ class CoverageReplay(RowMemory):
             if isinstance(exc, MemoryFileError):
                 raise
             raise MemoryFileError(f"{str(path)!r} has an invalid CoverageReplay header ({exc})") from exc
-        if not 0 <= size <= mem.capacity or size > seen or (seen < 2**62) is False or (
-                seen <= mem.capacity and size != seen) or (seen > mem.capacity and size != mem.capacity):
+        if (
+            not 0 <= size <= mem.capacity
+            or size > seen
+            or (seen < 2**62) is False
+            or (seen <= mem.capacity and size != seen)
+            or (seen > mem.capacity and size != mem.capacity)
+        ):
             raise MemoryFileError(f"{str(path)!r}: size {size} does not fit {seen} transitions seen and "
                                   f"capacity {mem.capacity} (expected size = min(seen, capacity))")  # fmt: skip
         if map_meta.get("reserved") != list(mem.map.reserved or ()):
@@ -363,7 +370,7 @@ class CoverageReplay(RowMemory):
                               {"cov_order": np.int64, "cov_count": np.int64, "cov_nearest": np.int64,
                                "cov_nearest_dist": np.float64})  # fmt: skip
         mem.rows = Rows.from_file(f, mem.state_dim, mem.action_dim, mem.capacity, size, mem.dtype)
-        mem.map = gwr_file._load(GWRReplay, path, f, map_meta, mem.map.reserved)
+        mem.map = gwr_file.read_map(GWRReplay, path, f, map_meta, mem.map.reserved)
         mem.map.a_T = a_T
         index = NodeRows(mem.capacity, mem.map.nodes.capacity, size)
         order, count = index_arrays["cov_order"], index_arrays["cov_count"]

@@ -62,7 +62,9 @@ class FIFOReplay(RowMemory):
         return store.full_nbytes(state_dim, action_dim, capacity, np.dtype(storage_dtype))
 
     def full_nbytes_now(self) -> int:
-        return self.full_nbytes(self.state_dim, self.action_dim, self.capacity, self.storage_dtype, self.compact)
+        return self.full_nbytes(
+            self.state_dim, self.action_dim, self.capacity, self.storage_dtype, self.compact
+        )
 
     # the plain layout's arrays (allocated rows, used or not), as before the row stores
     @property

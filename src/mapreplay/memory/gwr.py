@@ -7,11 +7,12 @@ is vague, ``docs/algorithm.md`` says what is done and why.
 
 This module is Algorithm 2 and the public API; each structure it drives has its own owner:
 the per-node arrays (positions ``w``, contexts in ``context_dtype``, habituation, done
-estimates: :mod:`~mapreplay.memory.nodes`), temporal edges (slabs,
-:mod:`~mapreplay.memory.edges`), neighbourhood edges (:mod:`~mapreplay.memory.neighbours`), the
-exact best-matching-unit search over cells of nodes (:mod:`~mapreplay.memory.search`), the
-sampling index (:mod:`~mapreplay.memory.samplers`), the chains
-(:mod:`~mapreplay.memory.chains`) and the file (:mod:`~mapreplay.memory.gwr_file`). Arrays grow
+estimates: :mod:`~mapreplay.memory.map.nodes`), temporal edges (slabs,
+:mod:`~mapreplay.memory.map.edges`), neighbourhood edges (:mod:`~mapreplay.memory.map.neighbours`), the
+exact best-matching-unit search over cells of nodes (:mod:`~mapreplay.memory.map.search`), the
+sampling index (:mod:`~mapreplay.memory.map.samplers`), the chains
+(:mod:`~mapreplay.memory.map.chains`), the file (:mod:`~mapreplay.memory.map.gwr_file`), and
+keeping them in step as nodes come and go (:mod:`~mapreplay.memory.map.storage`). Arrays grow
 by :data:`~mapreplay.memory.base.GROWTH`; ``memory_report()`` gives every byte by part.
 """
 
@@ -23,10 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from mapreplay.memory import gwr_file
-from mapreplay.memory.adapt import adapt
 from mapreplay.memory.base import Batch
-from mapreplay.memory.chains import Chain, Chains
 from mapreplay.memory.checks import (
     check_batch_size,
     check_dim,
@@ -35,14 +33,20 @@ from mapreplay.memory.checks import (
     check_vector,
     same_vector,
 )
-from mapreplay.memory.distance import brute_force, distances, next_context
-from mapreplay.memory.edges import SlabGraph
-from mapreplay.memory.gwr_file import FLOAT16_MAX, FORMAT_VERSION, STORED_LIMIT  # noqa: F401  (re-exported)
-from mapreplay.memory.neighbours import NeighbourEdges
-from mapreplay.memory.nodes import FIRST_CAPACITY, NodeTable, node_columns
-from mapreplay.memory.params import (  # noqa: F401  (re-exported: older imports name them here)
+from mapreplay.memory.map import gwr_file
+from mapreplay.memory.map.adapt import adapt
+from mapreplay.memory.map.chains import Chain, Chains
+from mapreplay.memory.map.edges import SlabGraph
+from mapreplay.memory.map.gwr_file import FLOAT16_MAX, FORMAT_VERSION, STORED_LIMIT  # noqa: F401  (re-exported)
+from mapreplay.memory.map.neighbours import NeighbourEdges
+from mapreplay.memory.map.nodes import FIRST_CAPACITY, NodeTable, node_columns
+from mapreplay.memory.map.params import (  # noqa: F401  (re-exported: older imports name them here)
     CONTEXT_DTYPES,
+    F16_WHY,
+    FLOAT16_STATE_LIMIT,
     GWR_KEYS,
+    MAP_VALUE_LIMIT,
+    MAP_WHY,
     SAMPLING_MODES,
     ContextDtype,
     GWRParams,
@@ -50,30 +54,19 @@ from mapreplay.memory.params import (  # noqa: F401  (re-exported: older imports
     Variant,
     check_params,
 )
-from mapreplay.memory.samplers import Sampler, gather_batch, make_sampler
-from mapreplay.memory.search import CellIndex
-
-# float16 holds +-65504; a context is a convex combination of inputs (and of the first two
-# nodes, in [0, 1)), so inputs within this bound keep every context finite
-FLOAT16_STATE_LIMIT = 65000.0
-F16_WHY = ", which float16 contexts cannot hold; scale the observations or use context_dtype='float32'"
-# The map's updates take differences of two stored float32 values (x - w_b, C_k - c_b,k), which
-# overflow float32 (+-3.4e38) beyond +-1.7e38. Within +-1e38 every update is a convex
-# combination of stored values and inputs (steps eps * h are in [0, 1]: see check_params), so
-# no stored value leaves +-1e38 by more than rounding, and distances are float64 sums: every
-# value add accepts is handled exactly as a small one is. Files may hold up to STORED_LIMIT.
-MAP_VALUE_LIMIT = 1e38
-MAP_WHY = (", the largest value a map takes: its updates subtract two stored float32 values, which "
-           "overflows float32 beyond +-1.7e38")  # fmt: skip
+from mapreplay.memory.map.samplers import Sampler, gather_batch, make_sampler
+from mapreplay.memory.map.search import CellIndex
+from mapreplay.memory.map.search.distance import brute_force, distances, next_context
+from mapreplay.memory.map.storage import NodeStorage
 
 
-class GWRReplay:
+class GWRReplay(NodeStorage):
     """Map-based replay memory (GWR-R).
 
     Every parameter of the paper's Table 1 is a keyword with its default. ``len()`` is the
     number of nodes (the paper's memory size), ``nbytes`` what the memory really holds.
     ``variant="authors-code"`` behaves as the authors' published code where it departs from the
-    paper (:mod:`~mapreplay.memory.variant`); ``sampling`` left unset is then edge-count.
+    paper (:mod:`~mapreplay.memory.map.variant`); ``sampling`` left unset is then edge-count.
     """
 
     KIND = "mapreplay.GWRReplay"
@@ -266,68 +259,12 @@ class GWRReplay:
         )  # fmt: skip
         return report
 
-    # =========================================================================================
-    # the map as an index of states (mapreplay.memory.coverage): fixed bytes, no transitions
-
-    def reserve(self, nodes: int, edge_records: int, cells: int) -> None:
-        """Allocate every structure once, at a fixed size, and keep it: ``nodes`` nodes,
-        ``edge_records`` neighbourhood edges and ``cells`` search cells. Past them nothing grows:
-        more nodes are refused (the caller removes some first: :meth:`remove_node`), a new edge
-        with every record live takes the oldest edge's place, and a full search cell is not split
-        (the search stays exact). So ``nbytes`` is fixed from here on, as a byte budget needs."""
-        for name, value, low in (("nodes", nodes, self.n), ("edge_records", edge_records, 16), ("cells", cells, 1)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value < 2**31:
-                raise ValueError(f"{name} must be an integer from {low} to 2**31 - 1; got {value!r}")
-        nodes = max(int(nodes), self.nodes.capacity)  # (a new map has FIRST_CAPACITY already)
-        if nodes != self.nodes.capacity:
-            self._grow_nodes(nodes, exact=True)
-        self.neighbours.reserve_records(int(edge_records))
-        self.cells.reserve_cells(int(cells))
-        self.reserved = (int(nodes), int(edge_records), int(cells))
-
-    def learn(self, state: np.ndarray) -> int:
-        """Input one float32 state (checked by the caller) with no temporal edge, as Algorithm 2
-        inputs an episode's first state; returns its node: the BMU, moved toward it, or the node
-        inserted for it. A reserved map at its node limit refuses to insert (``RuntimeError``)."""
-        ch = self._chains.stream(0)
-        self._input(state, ch, None)
-        return ch.prev
-
-    def nearest(self, j: int) -> tuple[int, float]:
-        """The node nearest node ``j`` (other than ``j``; Gamma-GWR distance of its position and
-        contexts, exact: the BMU search) and its distance."""
-        nodes = self.nodes
-        target = np.concatenate([nodes.w[j][None], nodes.ctx[j].astype(np.float32)])
-        b, s, dist = self._bmus(target)
-        if b != j:  # another node at distance 0 (ties go to the lower index)
-            return b, dist
-        return s, float(self._dist(target, [s])[0])
-
-    def remove_node(self, r: int) -> int:
-        """Remove node ``r`` with its neighbourhood and temporal edges; the last node takes its
-        index (swap-removal). Returns the index the last node had."""
-        if not 0 <= r < self.n:
-            raise ValueError(f"node {r} does not exist (the map has {self.n})")
-        self.neighbours.disconnect_all(r)
-        last = self.n - 1
-        self._remove_node(r)
-        return last
-
     @property
     def positions(self) -> np.ndarray:
         """Read-only view of the node positions ``w`` (N, d)."""
         v = self.nodes.w[: self.n]
         v.flags.writeable = False
         return v
-
-    # the node arrays and sampling index under their older names (tests read them)
-    _w = property(lambda self: self.nodes.w)
-    _ctx = property(lambda self: self.nodes.ctx)
-    _h = property(lambda self: self.nodes.h)
-    _done = property(lambda self: self.nodes.done)
-    _src_list = property(lambda self: self.sampler.src_list)
-    _n_src = property(lambda self: self.sampler.n_src)
-    _trans_src = property(lambda self: self.sampler.trans_src)
 
     # =========================================================================================
     # one input state (Algorithm 2)
@@ -375,7 +312,7 @@ class GWRReplay:
 
     def _adapt(self, b: int, target: np.ndarray) -> None:
         """Move the BMU and its neighbours toward the input, then habituate them (lines 12, 15:
-        :mod:`~mapreplay.memory.adapt`, float32 as numpy computes it)."""
+        :mod:`~mapreplay.memory.map.adapt`, float32 as numpy computes it)."""
         p, f32 = self.params, np.float32
         consts = (f32(p["eps_b"]), f32(p["eps_n"]), f32(p["tau_b"] * p["kappa"]), f32(p["tau_b"]),
                   f32(p["tau_n"] * p["kappa"]), f32(p["tau_n"]))  # fmt: skip
@@ -430,7 +367,7 @@ class GWRReplay:
         """Exact BMU and second BMU (ties to the lower index), and the BMU's distance; also
         notes the search cell whose position centre is nearest, where a node inserted for this
         input goes
-        (:mod:`mapreplay.memory.search` says how, and why it is exact)."""
+        (:mod:`mapreplay.memory.map.search` says how, and why it is exact)."""
         T = target.astype(np.float64)
         b, s, dist, self._nearest = self.cells.search(T, self._nodes(), self.alpha)
         if self.n < self._brute_below:  # tests compare the two
@@ -438,70 +375,11 @@ class GWRReplay:
         return b, s, dist
 
     # =========================================================================================
-    # node storage
-
-    def _grow_nodes(self, need: int, exact: bool = False) -> None:
-        if self.reserved is not None and need > self.reserved[0]:
-            raise RuntimeError(f"the map's {self.reserved[0]} reserved nodes are all in use: remove one first")
-        new = self.nodes.grow(need, exact)
-        self.cells.grow_nodes(new)
-        self.temporal.grow_nodes(new)
-        self.neighbours.grow_nodes(new)
-        self.sampler.grow_nodes(new)
-
-    def _new_node(self, x: np.ndarray, C: np.ndarray, done: float, cell: int = 0) -> int:
-        if self.n == self.nodes.capacity:
-            self._grow_nodes(self.n + 1)
-        r, nodes = self.n, self.nodes
-        nodes.w[r] = x
-        nodes.ctx[r] = C  # c_{r,k} = C_k
-        nodes.h[r] = 1.0
-        nodes.done[r] = done  # Eq. 2
-        self.n += 1
-        self.cells.insert(r, cell, self._nodes(), self.alpha, self.n)
-        return r
-
-    def _out_count(self, j: int) -> int:
-        """sum_i T^C[j, i]: the transitions linked out of ``j``."""
-        return int(self.temporal.data["count"][self.temporal.slots(j)].sum())
-
-    def _remove_node(self, r: int) -> None:
-        """Remove node ``r`` and its temporal edges (Algorithm 2 line 14); the last node
-        takes its index, and every structure that named it is renamed."""
-        T = self.temporal
-        # temporal edges into r
-        slots, _ = T.live_slots()
-        into = slots[T.nbr[slots] == r]
-        srcs = T.sources()[T.nbr[slots] == r]
-        for p, slot in zip(srcs.tolist(), into.tolist()):
-            if p == r:
-                continue  # a self-loop goes with r's own edges below
-            c = int(T.data["count"][slot])
-            T.remove(p, r)
-            self._n_trans -= c
-            self.sampler.unlinked(p, c, T.deg[p] == 0)
-        # temporal edges out of r
-        if T.deg[r] > 0:
-            c = self._out_count(r)
-            self._n_trans -= c
-            self.sampler.unlinked(r, c, True)
-        T.clear(r)
-        last = self.n - 1
-        self._chains.node_removed(r, last)  # a chain at r starts afresh; one at last follows it
-        self.cells.remove(r, last)
-        if r != last:  # swap-remove: move the last node into the hole
-            self.nodes.move_row(last, r)
-            self.sampler.renamed(last, r, T.deg[last] > 0)
-            T.move_node(last, r)
-            self.neighbours.move_node(last, r)
-        self.n -= 1
-
-    # =========================================================================================
     # persistence: one .npz, no pickle
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the whole memory, its random state included, atomically to ``path`` (.npz;
-        the layout is :mod:`~mapreplay.memory.gwr_file`'s)."""
+        the layout is :mod:`~mapreplay.memory.map.gwr_file`'s)."""
         gwr_file.save(self, path)
 
     @classmethod
@@ -518,14 +396,3 @@ class GWRReplay:
             f"GWRReplay(nodes={self.n}, edges={self.num_edges}, transitions={self._n_trans}, "
             f"a_T={self.a_T}, h_T={self.h_T}, K={self.K})"
         )
-
-
-def _top2(dist: np.ndarray, idx: np.ndarray | None) -> tuple[int, int, float]:
-    """Smallest and second-smallest entries (first occurrence wins a tie)."""
-    b = int(dist.argmin())
-    best = float(dist[b])
-    dist[b] = np.inf
-    s = int(dist.argmin())
-    if idx is not None:
-        return int(idx[b]), int(idx[s]), best
-    return b, s, best

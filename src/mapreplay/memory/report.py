@@ -67,7 +67,9 @@ def describe(path: str | os.PathLike[str]) -> str:
         unit = "node"
     else:
         params = {"capacity": mem.capacity, "storage_dtype": mem.storage_dtype}
-        params.update({k: getattr(mem, k) for k in ("compact", "sampling", "max_nodes", "seen") if hasattr(mem, k)})
+        params.update(
+            {k: getattr(mem, k) for k in ("compact", "sampling", "max_nodes", "seen") if hasattr(mem, k)}
+        )
         lines.append("parameters: " + ", ".join(f"{k}={v}" for k, v in params.items()))
         lines.append(f"rows: {n:,}")
         if isinstance(mem, CoverageReplay):

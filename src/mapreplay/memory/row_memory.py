@@ -72,7 +72,9 @@ class RowMemory:
         return Rows.full_nbytes(state_dim, action_dim, capacity, np.dtype(storage_dtype))
 
     @classmethod
-    def rows_for_bytes(cls, state_dim: int, action_dim: int, nbytes: int, storage_dtype: str = "float32") -> int:
+    def rows_for_bytes(
+        cls, state_dim: int, action_dim: int, nbytes: int, storage_dtype: str = "float32"
+    ) -> int:
         """The largest capacity whose memory, full, has ``nbytes`` or fewer bytes
         (``capacity = "match-bytes:..."`` in a sweep; ``capacity_bytes=nbytes`` gives the same)."""
         d, a = check_dim("state_dim", state_dim), check_dim("action_dim", action_dim)
@@ -121,7 +123,9 @@ class RowMemory:
         """``batch_size`` rows drawn uniformly with replacement (float32, whatever the storage)."""
         batch_size = check_batch_size(batch_size)
         if len(self) == 0:
-            raise ValueError(f"cannot sample from an empty {type(self).__name__}: add at least one transition first")
+            raise ValueError(
+                f"cannot sample from an empty {type(self).__name__}: add at least one transition first"
+            )
         return self.rows.gather(self._draw(batch_size))
 
     def _draw(self, batch_size: int) -> np.ndarray:
@@ -141,7 +145,9 @@ class RowMemory:
             "rng": rng_state_json(self.rng),
         }
 
-    def _save(self, path: str | os.PathLike[str], meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+    def _save(
+        self, path: str | os.PathLike[str], meta: dict[str, Any], arrays: dict[str, np.ndarray]
+    ) -> None:
         save_npz_atomic(path, self._meta() | meta, arrays)
 
     @classmethod

@@ -48,7 +48,9 @@ class Rows:
 
     FIELDS = ("states", "actions", "next_states", "rewards", "dones")
 
-    def __init__(self, state_dim: int, action_dim: int, capacity: int, size: int = 0, dtype: Any = np.float32):
+    def __init__(
+        self, state_dim: int, action_dim: int, capacity: int, size: int = 0, dtype: Any = np.float32
+    ):
         self.state_dim, self.action_dim, self.capacity = state_dim, action_dim, capacity
         self.dtype = np.dtype(dtype)
         n = allocated_rows(capacity, size)
@@ -84,7 +86,9 @@ class Rows:
         return (2 * self.state_dim + self.action_dim) * self.dtype.itemsize + 2 * 4
 
     @classmethod
-    def nbytes_at(cls, state_dim: int, action_dim: int, capacity: int, size: int, dtype: Any = np.float32) -> int:
+    def nbytes_at(
+        cls, state_dim: int, action_dim: int, capacity: int, size: int, dtype: Any = np.float32
+    ) -> int:
         """What :attr:`nbytes` is for a store of ``capacity`` filled to ``size`` rows, read off
         the real allocation: a one-row store's bytes (every field of one row, in its dtype)
         times the rows :func:`allocated_rows` gives (the growth by ``base.GROWTH``)."""
@@ -225,7 +229,10 @@ class ChainedRows:
         if size and cap > 1:  # the newest row, (i - 1) % cap, is pending at the front's end
             j = self.nf - 1
             # bit for bit: a chained next state is read back from this row's state (both as stored)
-            if not self.side_dones[j] and self.side_next[j].tobytes() == s.astype(self.dtype, copy=False).tobytes():
+            if (
+                not self.side_dones[j]
+                and self.side_next[j].tobytes() == s.astype(self.dtype, copy=False).tobytes()
+            ):
                 self.nf -= 1
         if i == 0 and size:  # a new pass: every entry so far is of the previous one
             assert self.nb == 0

@@ -25,8 +25,15 @@ def stream(seed: int, steps: int = 400, d: int = 3, a: int = 2):
 
 if __name__ == "__main__":
     data = stream(0)
-    gwr = GWRReplay(3, 2, activation_threshold=0.9, habituation_threshold=0.7, context_depth=2,
-                    remove_isolated_nodes=True, seed=3)
+    gwr = GWRReplay(
+        3,
+        2,
+        activation_threshold=0.9,
+        habituation_threshold=0.7,
+        context_depth=2,
+        remove_isolated_nodes=True,
+        seed=3,
+    )
     fifo = FIFOReplay(3, 2, capacity=250, seed=3)
     for mem, name in ((gwr, "gwr"), (fifo, "fifo")):
         for tr in data[:300]:
@@ -37,8 +44,19 @@ if __name__ == "__main__":
         b = mem.sample(32)
         extra = {}
         if name == "gwr":
-            extra = dict(positions=mem.positions, edges=np.array(mem.num_edges),
-                         transitions=np.array(mem.num_transitions))
-        np.savez(f"{name}_v1_after.npz", n=np.array(len(mem)), states=b.states, actions=b.actions,
-                 next_states=b.next_states, rewards=b.rewards, dones=b.dones, **extra)
+            extra = dict(
+                positions=mem.positions,
+                edges=np.array(mem.num_edges),
+                transitions=np.array(mem.num_transitions),
+            )
+        np.savez(
+            f"{name}_v1_after.npz",
+            n=np.array(len(mem)),
+            states=b.states,
+            actions=b.actions,
+            next_states=b.next_states,
+            rewards=b.rewards,
+            dones=b.dones,
+            **extra,
+        )
         print(name, mem)

@@ -1,0 +1,124 @@
+"""The Gamma-GWR distance of a node to an input, compiled with numba: the kernels that read the
+node tables (positions ``w`` float32; contexts float32, or float16 given by their bits).
+
+``dist_j = sum_k alpha_k ||T_k - v_{j,k}||`` (Eq. 1's distance, Euclidean, not squared) with
+``v_{j,0} = w_j`` and ``v_{j,k} = c_{j,k}``, summed block by block in float64. The search
+(:mod:`~mapreplay.memory.map.search`, :mod:`~mapreplay.memory.map.search.projection`) keeps a running top two,
+``best = [b1, b2, d1, d2]``, with ties to the lower index as brute force.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True, inline="always")
+def half_value(h: np.uint16) -> float:
+    """An IEEE float16, given by its bits, as a float64 (numba has no float16 arrays)."""
+    bits = np.int64(h)
+    sign = -1.0 if bits & 0x8000 else 1.0
+    e = (bits >> 10) & 0x1F
+    m = bits & 0x3FF
+    if e == 0:
+        return sign * m * 2.0**-24  # subnormal
+    if e == 31:
+        return sign * math.inf if m == 0 else math.nan
+    return sign * (1.0 + m / 1024.0) * 2.0 ** (e - 15)
+
+
+@numba.njit(cache=True, inline="always")
+def block_value(w, ctx32, ctx16, half, j, k, i):
+    """Component i of block k of node j (k = 0: the position)."""
+    if k == 0:
+        return np.float64(w[j, i])
+    if half:
+        return half_value(ctx16[j, k - 1, i])
+    return np.float64(ctx32[j, k - 1, i])
+
+
+@numba.njit(cache=True)
+def node_dist(T, w, ctx32, ctx16, half, alpha, j, limit):
+    """dist_j, or a partial sum above ``limit`` once it is certain to exceed it."""
+    K1, d = T.shape
+    total = 0.0
+    for k in range(K1):
+        s = 0.0
+        for i in range(d):
+            diff = T[k, i] - block_value(w, ctx32, ctx16, half, j, k, i)
+            s += diff * diff
+        total += alpha[k] * math.sqrt(s)
+        if total > limit:
+            return total
+    return total
+
+
+@numba.njit(cache=True)
+def brute_force(T, w, ctx32, ctx16, half, alpha, n):
+    """The two best nodes of all ``n`` by (distance, index), and the best's distance."""
+    b1, b2, d1, d2 = -1, -1, math.inf, math.inf
+    for j in range(n):
+        dist = node_dist(T, w, ctx32, ctx16, half, alpha, j, math.inf)
+        if dist < d1:
+            b2, d2, b1, d1 = b1, d1, j, dist
+        elif dist < d2:
+            b2, d2 = j, dist
+    return b1, b2, d1
+
+
+@numba.njit(cache=True)
+def visit_cell(c, T, w, ctx32, ctx16, half, alpha, head, nxt, best):
+    """Measure the members of cell c against the running top two ``best`` = [b1, b2, d1, d2]."""
+    j = head[c]
+    while j >= 0:
+        consider(j, T, w, ctx32, ctx16, half, alpha, best)
+        j = nxt[j]
+
+
+@numba.njit(cache=True)
+def consider(j, T, w, ctx32, ctx16, half, alpha, best):
+    """Node j against the running top two ``best`` = [b1, b2, d1, d2] (each node at most once)."""
+    if j == best[0] or j == best[1]:
+        return
+    dist = node_dist(T, w, ctx32, ctx16, half, alpha, j, best[3])
+    b1, b2, d1, d2 = int(best[0]), int(best[1]), best[2], best[3]
+    if dist < d1 or (dist == d1 and j < b1):
+        best[0], best[1], best[2], best[3] = j, b1, dist, d1
+    elif dist < d2 or (dist == d2 and j < b2):
+        best[1], best[3] = j, dist
+
+
+@numba.njit(cache=True)
+def pair_dist(w, ctx32, ctx16, half, alpha, a, b):
+    K1, d = alpha.shape[0], w.shape[1]
+    total = 0.0
+    for k in range(K1):
+        s = 0.0
+        for i in range(d):
+            diff = block_value(w, ctx32, ctx16, half, a, k, i) - block_value(w, ctx32, ctx16, half, b, k, i)
+            s += diff * diff
+        total += alpha[k] * math.sqrt(s)
+    return total
+
+
+@numba.njit(cache=True)
+def next_context(w, ctx32, ctx16, half, b, beta, out):
+    """Gamma-GWR's global context for the next input, in float32 as numpy would compute it:
+    ``C_1 = beta c_{b,1} + (1 - beta) w_b``, ``C_k = beta c_{b,k} + (1 - beta) c_{b,k-1}``."""
+    K, d = out.shape
+    one_minus = np.float32(1.0) - beta
+    for k in range(K):
+        for i in range(d):
+            prev = np.float32(block_value(w, ctx32, ctx16, half, b, k, i))
+            out[k, i] = beta * np.float32(block_value(w, ctx32, ctx16, half, b, k + 1, i)) + one_minus * prev
+
+
+@numba.njit(cache=True)
+def distances(T, w, ctx32, ctx16, half, alpha, rows):
+    """dist_j for every j in ``rows`` (brute force, for tests and small maps)."""
+    out = np.empty(len(rows))
+    for m in range(len(rows)):
+        out[m] = node_dist(T, w, ctx32, ctx16, half, alpha, rows[m], math.inf)
+    return out

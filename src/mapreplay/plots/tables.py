@@ -1,0 +1,205 @@
+"""The tables of ``mapreplay plot``: one row per run (``runs.csv``), per setting (``summary.csv``)
+and per setting and time step (``curves.csv``), a previous plot's tables read back (``--archive``),
+and the docs' "last 20k steps" (:func:`last_steps_mean`).
+
+Standard deviations are over seeds, population form (``ddof=0``, as ``numpy.std``)."""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from mapreplay.experiments.results import BASELINE, Run, signature
+from mapreplay.plots.style import sorted_table
+
+# the columns of runs.csv and curves.csv (which --archive reads back)
+RUNS_COLUMNS = ["env", "setting", "group", "value", "seed", "complete", "evaluations",
+                "final_timestep", "final_nodes", "final_bytes", "mean_return", "final_return",
+                "runtime_s", "path"]  # fmt: skip
+CURVES_COLUMNS = ["env", "setting", "group", "value", "timestep", "n", "return_mean", "return_std",
+                  "memory_mean", "memory_std"]  # fmt: skip
+ARCHIVE_PREFIX = "archive:"  # the path column of a run that comes from the archive's tables
+# "the last 20k steps" of a run (docs/REPRODUCTION.md, docs/EQUAL_SIZE.md): :func:`last_steps_mean`
+LAST_STEPS = 20_000
+
+
+def disambiguate(runs: list[Run]) -> dict[Path, str]:
+    """Labels per run. Runs of one environment that share a label but differ in a setting the
+    label does not show (say ``sampling``) get that difference appended, so they are not averaged
+    together."""
+    labels: dict[Path, str] = {}
+
+    def sig(r: Run) -> tuple[tuple[str, str], ...]:
+        # a FIFO matched per seed has one capacity per seed, and is still one setting
+        matched = isinstance(r.meta.get("match"), dict)
+        return signature({k: v for k, v in r.config.items() if not (matched and k == "capacity")})
+
+    buckets: dict[tuple[str, str], list[Run]] = defaultdict(list)
+    for r in runs:
+        buckets[(r.env, r.setting.label)].append(r)
+    for (_, label), bucket in buckets.items():
+        if len({sig(r) for r in bucket}) == 1:
+            for r in bucket:
+                labels[r.path] = label
+            continue
+        keys = sorted({k for r in bucket for k, _ in sig(r)})
+        varying = [k for k in keys if len({repr(r.config.get(k)) for r in bucket}) > 1]
+        for r in bucket:
+            extra = ", ".join(f"{k}={r.config.get(k)}" for k in varying)
+            labels[r.path] = f"{label} [{extra}]"
+    return labels
+
+
+def runs_table(runs: list[Run], root: Path) -> pd.DataFrame:
+    """One row per run: its setting, and the final and mean figures of its ``metrics.csv``."""
+    labels = disambiguate(runs)
+    rows = []
+    for r in runs:
+        s = r.setting
+        m = pd.DataFrame(r.rows)
+        has = not m.empty
+        rows.append(
+            {
+                "env": r.env,
+                "setting": labels[r.path],
+                "group": s.group,
+                "value": s.value,
+                "seed": r.seed,
+                "complete": r.complete,
+                "evaluations": len(m),
+                "final_timestep": m["timestep"].iloc[-1] if has else math.nan,
+                "final_nodes": m["memory_size"].iloc[-1] if has else math.nan,
+                "final_bytes": m["memory_bytes"].iloc[-1] if has else math.nan,
+                "mean_return": m["eval_return_mean"].mean() if has else math.nan,
+                "final_return": m["eval_return_mean"].iloc[-1] if has else math.nan,
+                "runtime_s": m["wall_s"].iloc[-1] if has else math.nan,
+                "path": str(r.path.relative_to(root)) if r.path != root else ".",
+            }
+        )
+    df = pd.DataFrame(rows, columns=RUNS_COLUMNS)
+    return sorted_table(df, extra=["seed"])
+
+
+def last_steps_mean(
+    metrics: pd.DataFrame, max_timesteps: float, column: str = "eval_return_mean", steps: int = LAST_STEPS
+) -> float:
+    """The mean of ``column`` over a run's last ``steps`` steps (the docs' "last 20k steps"): over
+    the evaluations at timesteps strictly greater than ``max_timesteps - steps``, so the one at
+    ``max_timesteps - steps`` itself is not among them. For a 100k-step run evaluated every 2,500
+    steps, the 8 evaluations at 82.5k, 85k, ..., 100k (not the one at 80k). ``metrics``: a run's
+    ``metrics.csv`` as a table, or one setting's rows of ``curves.csv`` with ``column=
+    "return_mean"`` (the mean over seeds, when every seed reached every step). NaN when no
+    evaluation falls in the window."""
+    t = metrics["timestep"].to_numpy(dtype=float)
+    v = metrics[column].to_numpy(dtype=float)[t > max_timesteps - steps]
+    return float(v.mean()) if len(v) else math.nan
+
+
+def std_over_seeds(x: pd.Series) -> float:
+    return float(np.std(x.to_numpy(dtype=float))) if len(x) else math.nan
+
+
+def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
+    """One row per environment and setting: means and stds over seeds, and ratios to the baseline
+    of the same environment (NaN when that environment has no baseline)."""
+    out = []
+    for (env, setting), g in runs.groupby(["env", "setting"], sort=False):
+        row: dict[str, Any] = {
+            "env": env,
+            "setting": setting,
+            "group": g["group"].iloc[0],
+            "value": g["value"].iloc[0],
+            "seeds": len(g),
+            "complete": int(g["complete"].sum()),
+        }
+        for col in ("final_nodes", "final_bytes", "mean_return", "final_return", "runtime_s"):
+            row[f"{col}_mean"] = float(g[col].mean())
+            row[f"{col}_std"] = std_over_seeds(g[col])
+        out.append(row)
+    df = pd.DataFrame(out)
+    if df.empty:
+        return df
+    base = df[df["group"] == BASELINE].set_index("env")
+    ref = df["env"].map(lambda e: base.loc[e] if e in base.index else None)
+
+    def ratio(col: str, scale: float = 1.0) -> pd.Series:
+        return pd.Series(
+            [
+                scale * v / b[col] if b is not None and b[col] else math.nan
+                for v, b in zip(df[col], ref, strict=True)
+            ]
+        )
+
+    df["memory_pct_of_baseline"] = ratio("final_nodes_mean", 100.0)
+    df["bytes_pct_of_baseline"] = ratio("final_bytes_mean", 100.0)
+    df["runtime_ratio"] = ratio("runtime_s_mean")
+    return sorted_table(df)
+
+
+def curves_table(runs: list[Run], table: pd.DataFrame, root: Path) -> pd.DataFrame:
+    """Mean and std over seeds of return and memory size, per environment, setting and time step
+    (``n``: how many runs reached that time step)."""
+    label_of = {p: s for p, s in zip(table["path"], table["setting"], strict=True)}
+    frames = []
+    for r in runs:
+        if not r.rows:
+            continue
+        m = pd.DataFrame(r.rows)[["timestep", "eval_return_mean", "memory_size"]]
+        rel = str(r.path.relative_to(root)) if r.path != root else "."
+        m = m.assign(env=r.env, setting=label_of[rel], group=r.setting.group, value=r.setting.value)
+        frames.append(m)
+    if not frames:
+        return pd.DataFrame(columns=CURVES_COLUMNS)
+    all_rows = pd.concat(frames, ignore_index=True)
+    g = all_rows.groupby(["env", "setting", "timestep"], sort=False)
+    df = g.agg(
+        group=("group", "first"),
+        value=("value", "first"),
+        n=("eval_return_mean", "size"),
+        return_mean=("eval_return_mean", "mean"),
+        return_std=("eval_return_mean", std_over_seeds),
+        memory_mean=("memory_size", "mean"),
+        memory_std=("memory_size", std_over_seeds),
+    ).reset_index()
+    return sorted_table(df[CURVES_COLUMNS], extra=["timestep"])
+
+
+def archived_tables(archive: str | Path, live: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The rows of a previous plot's ``runs.csv`` and ``curves.csv`` (in ``archive``) for every
+    environment and setting that no run of ``live`` (a :func:`runs_table`) has: runs whose folders
+    are gone but whose figures were kept. Their ``path`` gains the prefix ``archive:``. A missing
+    file or column is a ``ValueError`` that names it."""
+    archive = Path(archive)
+    tables = []
+    for name, cols in (("runs.csv", RUNS_COLUMNS), ("curves.csv", CURVES_COLUMNS)):
+        f = archive / name
+        try:
+            df = pd.read_csv(f)
+        except FileNotFoundError as exc:
+            raise ValueError(
+                f"--archive {archive}: no {name} there (the archive holds a previous "
+                "plot's runs.csv and curves.csv)"
+            ) from exc
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+            raise ValueError(f"--archive {archive}: {name} is not a readable CSV ({exc})") from exc
+        missing = [c for c in cols if c not in df.columns]
+        if missing:
+            raise ValueError(
+                f"--archive {archive}: {name} lacks the columns {missing}; expected "
+                f"those `mapreplay plot` writes: {cols}"
+            )
+        tables.append(df[cols])
+    runs, curves = tables
+    have = set(zip(live["env"], live["setting"], strict=True))
+    keep = [(e, s) not in have for e, s in zip(runs["env"], runs["setting"], strict=True)]
+    runs = runs[keep].copy()
+    runs["complete"] = runs["complete"].astype(str).str.lower() == "true"
+    runs["path"] = ARCHIVE_PREFIX + runs["path"].astype(str)
+    kept = set(zip(runs["env"], runs["setting"], strict=True))
+    curves = curves[[(e, s) in kept for e, s in zip(curves["env"], curves["setting"], strict=True)]]
+    return runs.reset_index(drop=True), curves.reset_index(drop=True)
