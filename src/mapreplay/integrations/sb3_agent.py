@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 # isort: off
-from mapreplay.integrations.sb3 import algo_class  # first: it says how to install SB3 if missing
+from mapreplay.integrations.sb3_algos import algo_class  # first: it says how to install SB3 if missing
 import gymnasium as gym
 import torch as th
 from gymnasium import spaces
@@ -36,9 +36,21 @@ class SB3Agent:
     ``model`` is the SB3 algorithm itself.
     """
 
-    def __init__(self, algo: str, state_dim: int, action_dim: int, low: Any, high: Any, *,
-                 seed: int = 0, discount: float | None = None, tau: float | None = None,
-                 learning_rate: float | None = None, device: str = "cpu", **algo_kwargs: Any):
+    def __init__(
+        self,
+        algo: str,
+        state_dim: int,
+        action_dim: int,
+        low: Any,
+        high: Any,
+        *,
+        seed: int = 0,
+        discount: float | None = None,
+        tau: float | None = None,
+        learning_rate: float | None = None,
+        device: str = "cpu",
+        **algo_kwargs: Any,
+    ):
         self.name, cls = algo_class(algo)
         self.samples_actions = self.name == "sac"  # the loop adds no Gaussian noise to SAC
         low_ = np.broadcast_to(np.asarray(low, np.float32), (action_dim,)).copy()
@@ -46,8 +58,10 @@ class SB3Agent:
         if not (np.isfinite(low_).all() and np.isfinite(high_).all() and (high_ > low_).all()):
             raise ValueError(f"SB3Agent needs finite action bounds low < high; got {low}, {high}")
         self.low, self.high = low_, high_
-        env = _SpacesEnv(gym.spaces.Box(-np.inf, np.inf, (state_dim,), np.float32),
-                         gym.spaces.Box(low_, high_, dtype=np.float32))
+        env = _SpacesEnv(
+            gym.spaces.Box(-np.inf, np.inf, (state_dim,), np.float32),
+            gym.spaces.Box(low_, high_, dtype=np.float32),
+        )
         kwargs: dict[str, Any] = dict(algo_kwargs)
         for key, value in (("gamma", discount), ("tau", tau), ("learning_rate", learning_rate)):
             if value is not None:
@@ -57,8 +71,7 @@ class SB3Agent:
         from stable_baselines3.common.logger import configure
 
         self.model.set_logger(configure(None, []))  # train() records its losses here
-        self._feed = _OneBatch(self.model.observation_space, self.model.action_space,
-                               self.model.device)
+        self._feed = _OneBatch(self.model.observation_space, self.model.action_space, self.model.device)
         self.model.replay_buffer = self._feed
 
     def select_action(self, state: Any, deterministic: bool = True) -> np.ndarray:
@@ -67,21 +80,27 @@ class SB3Agent:
 
     def update(self, batch: Batch) -> dict[str, float]:
         scaled = 2.0 * (batch.actions - self.low) / (self.high - self.low) - 1.0  # SB3's scale
-        self._feed.batch = ReplayBufferSamples(*(self._feed.to_torch(np.asarray(x, np.float32))
-                                                 for x in (batch.states, scaled, batch.next_states,
-                                                           batch.dones, batch.rewards)))
+        self._feed.batch = ReplayBufferSamples(
+            *(
+                self._feed.to_torch(np.asarray(x, np.float32))
+                for x in (batch.states, scaled, batch.next_states, batch.dones, batch.rewards)
+            )
+        )
         self.model.train(gradient_steps=1, batch_size=len(batch.states))
         log = self.model.logger
-        losses = {k.removeprefix("train/"): float(v)
-                  for k, v in log.name_to_value.items() if k.endswith("loss")}
+        losses = {
+            k.removeprefix("train/"): float(v) for k, v in log.name_to_value.items() if k.endswith("loss")
+        }
         log.dump()  # no output: only clears this step's values
         return losses
 
     def state_dict(self) -> dict[str, Any]:
         names, variables = self.model._get_torch_save_params()
-        return {"params": self.model.get_parameters(),
-                "variables": {n: _getattr(self.model, n).detach().clone() for n in variables},
-                "n_updates": int(self.model._n_updates)}
+        return {
+            "params": self.model.get_parameters(),
+            "variables": {n: _getattr(self.model, n).detach().clone() for n in variables},
+            "n_updates": int(self.model._n_updates),
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.set_parameters(state["params"], exact_match=True, device=self.model.device)
