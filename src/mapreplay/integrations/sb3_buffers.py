@@ -29,7 +29,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from mapreplay.integrations.errors import check_keywords
 from mapreplay.memory.coverage import CoverageReplay
 from mapreplay.memory.gwr import GWRReplay
-from mapreplay.memory.params import GWR_KEYS
+from mapreplay.memory.params import GWR_KEYWORDS
 from mapreplay.memory.reservoir import ReservoirReplay
 
 __all__ = [
@@ -46,7 +46,6 @@ __all__ = [
 ]
 
 # the memory keywords each buffer takes (beside SB3's positional arguments)
-GWR_KEYWORDS: tuple[str, ...] = (*GWR_KEYS, "seed")  # GWRParams's (mapreplay.memory.params), and the seed
 RESERVOIR_KEYWORDS: tuple[str, ...] = ("capacity_bytes", "storage_dtype", "seed")
 COVERAGE_KEYWORDS: tuple[str, ...] = (
     *RESERVOIR_KEYWORDS,

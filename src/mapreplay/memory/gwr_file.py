@@ -85,11 +85,11 @@ def state(mem: GWRReplay) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
 def load(cls: type[GWRReplay], path: str | os.PathLike[str]) -> GWRReplay:
     """The map :func:`save` wrote to ``path`` (any format version this code knows)."""
     with open_npz(path, cls.KIND) as f:
-        return _load(cls, path, f)
+        return read(cls, path, f)
 
 
-def _load(cls: type[GWRReplay], path: Any, f: MemoryFile, meta: dict[str, Any] | None = None,
-          reserved: tuple[int, int, int] | None = None) -> GWRReplay:  # fmt: skip
+def read(cls: type[GWRReplay], path: Any, f: MemoryFile, meta: dict[str, Any] | None = None,
+         reserved: tuple[int, int, int] | None = None) -> GWRReplay:  # fmt: skip
     """The map in ``f``, whose header is ``meta`` (the file's own by default); ``reserved``: the
     fixed capacities it must have been saved with (:meth:`GWRReplay.reserve`), which replace
     the growth policy's bounds."""
@@ -152,7 +152,8 @@ def _load(cls: type[GWRReplay], path: Any, f: MemoryFile, meta: dict[str, Any] |
     arrays = dict(f.read({k: v[0] for k, v in spec.items()}, {k: v[1] for k, v in spec.items()}))
     try:
         if reserved is not None:
-            node_cap, trans_cap = _reserved_capacities(path, arrays, version, n, node_cap, trans_cap, reserved)
+            node_cap, trans_cap = _reserved_capacities(path, arrays, version, n, node_cap, trans_cap,
+                                                       reserved)  # fmt: skip
         else:
             node_cap, trans_cap = _capacities(path, arrays, version, n, n_trans, node_cap, trans_cap,
                                               per_transition, removal)  # fmt: skip

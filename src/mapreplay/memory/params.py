@@ -77,6 +77,8 @@ class GWRParams:
 
 # the keyword names, in GWRReplay's signature order
 GWR_KEYS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(GWRParams))
+# every keyword GWRReplay takes (the plug-ins' buffers take the same): GWR_KEYS and the seed
+GWR_KEYWORDS: tuple[str, ...] = (*GWR_KEYS, "seed")
 # each keyword's one-line help (the field's docstring above; tyro reads the same text)
 GWR_HELP: dict[str, str] = {
     "activation_threshold": "a_T: insert a node when the BMU's activation is below this",

@@ -10,11 +10,24 @@ from __future__ import annotations
 import os
 from typing import Any
 
+import numpy as np
+
 from mapreplay.memory.base import MemoryFile, MemoryFileError
 from mapreplay.memory.row_memory import RowMemory, header_ints
 from mapreplay.memory.rows import Rows
 
 FORMAT_VERSION = 3  # 2: the FIFO's version when the reservoir came (there is no 1); 3: storage_dtype
+
+
+def reservoir_slot(seen: int, capacity: int, rng: np.random.Generator) -> int:
+    """Algorithm R's row for transition ``seen`` (counting from 0) of a reservoir of ``capacity``
+    rows: ``seen`` itself until the rows are full, then ``j`` drawn uniformly from ``[0, seen]``
+    (one draw from ``rng``), or ``-1`` (dropped) when ``j >= capacity``. ReservoirReplay keeps its
+    rows by it, and the TorchRL plug-in's ReservoirWriter a storage's."""
+    if seen < capacity:
+        return seen
+    j = int(rng.integers(0, seen + 1))  # Algorithm R: keep with probability capacity/(seen+1)
+    return j if j < capacity else -1
 
 
 class ReservoirReplay(RowMemory):
@@ -42,14 +55,10 @@ class ReservoirReplay(RowMemory):
     def add(self, state: Any, action: Any, next_state: Any, reward: float, done: float) -> None:
         """Offer one transition; ``done`` is ``terminated`` (bootstrapping stops)."""
         s, a, s2, r, d = self._transition(state, action, next_state, reward, done)
-        t = self.seen
-        if t < self.capacity:
-            i = t
-        else:
-            i = int(self.rng.integers(0, t + 1))  # Algorithm R: keep with probability capacity/(t+1)
-        if i < self.capacity:
+        i = reservoir_slot(self.seen, self.capacity, self.rng)
+        if i >= 0:
             self.rows.put(i, s, a, s2, r, d, len(self))
-        self.seen = t + 1
+        self.seen += 1
 
     def __len__(self) -> int:
         return min(self.seen, self.capacity)
