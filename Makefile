@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml Makefile
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	# torch first, pinned: a bare `torch` requirement would pull a multi-GB CUDA build.
 	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e ".[dev,sweep,sb3,tensorboard]"
+	$(BIN)/python -m pip install --quiet -e ".[dev,sweep,sb3,tensorboard,torchrl]"
 	touch $(STAMP)
 
 setup: $(STAMP)
@@ -30,7 +30,7 @@ test: $(STAMP)
 	rc=$$?; rm -rf "$$home" "$$tmp"; exit $$rc
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks examples
 	$(BIN)/mypy
 
 bench: $(STAMP)

@@ -1,0 +1,68 @@
+"""examples/torchrl_td3.py, TorchRL's sota TD3 cut to one file, runs a few hundred frames with
+each memory: TorchRL's own buffer, its buffer with this project's writers, and the map."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("torchrl")
+
+import mapreplay  # noqa: E402
+
+SCRIPT = Path(__file__).resolve().parents[2] / "examples" / "torchrl_td3.py"
+ARGS = [
+    "--env-name",
+    "InvertedPendulum-v5",
+    "--total-frames",
+    "300",
+    "--init-random-frames",
+    "100",
+    "--frames-per-batch",
+    "50",
+    "--size",
+    "200",
+    "--batch-size",
+    "32",
+    "--hidden-sizes",
+    "32",
+    "32",
+    "--eval-iter",
+    "300",
+    "--max-episode-steps",
+    "100",
+]
+
+
+@pytest.mark.parametrize(
+    "memory, buffer, size",
+    [
+        ("tensordict", "TensorDictReplayBuffer", 200),  # a full storage of 200 rows
+        ("reservoir", "TensorDictReplayBuffer", 200),
+        ("coverage", "TensorDictReplayBuffer", 200),
+        ("gwr", "GWRReplayBuffer", 300),  # every frame linked into the map
+    ],
+)
+def test_a_short_run_with_each_memory(memory, buffer, size):
+    env = {
+        **os.environ,
+        "OMP_NUM_THREADS": "1",
+        "RL_WARNINGS": "0",
+        "PYTHONPATH": str(Path(mapreplay.__file__).parents[1]),
+    }
+    out = subprocess.run(
+        [sys.executable, str(SCRIPT), *ARGS, "--memory", memory],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    lines = out.stdout.strip().splitlines()
+    # 250 updates: one a frame from the 100th (5 batches of 50); one evaluation, at 300 frames
+    assert lines[-1] == f"done: memory={memory} buffer={buffer} len={size} frames=300 updates=250"
+    assert sum("eval/reward=" in line for line in lines) == 1
