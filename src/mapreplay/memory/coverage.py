@@ -33,10 +33,10 @@ from typing import Any, Literal
 import numpy as np
 
 from mapreplay.memory.base import Batch, MemoryFile, MemoryFileError, check_batch_size
-from mapreplay.memory.coverage_choice import (
+from mapreplay.memory.coverage_choice import CoverageChoice
+from mapreplay.memory.coverage_map import (
     NEAREST_NBYTES,
     ROWS_PER_NODE,
-    CoverageChoice,
     check_max_nodes,
     choice_full_nbytes,
     default_max_nodes,

@@ -35,83 +35,13 @@ from mapreplay.memory.base import (
     rng_state_json,
     save_npz_atomic,
 )
-from mapreplay.memory.checks import check_capacity, check_dim, is_integer
+from mapreplay.memory.checks import check_capacity, check_dim
+from mapreplay.memory.coverage_map import check_max_nodes, default_max_nodes, new_map, reserved_sizes
 from mapreplay.memory.gwr import GWRReplay
 from mapreplay.memory.node_rows import NodeRows
 
-ROWS_PER_NODE = 16  # max_nodes = capacity // 16 by default
-EDGES_PER_NODE = 2  # neighbourhood edge records reserved a node; past them the oldest edge goes
-NODES_PER_CELL = 8  # search cells reserved: one per 8 nodes
-NEAREST_NBYTES = 4 + 8  # a node's nearest other node (int32) and its distance (float64)
 KIND = "mapreplay.CoverageChoice"  # the file of the choice alone (save_choice)
 FORMAT_VERSION = 1
-
-
-def default_max_nodes(capacity: int) -> int:
-    return max(2, capacity // ROWS_PER_NODE)
-
-
-def check_max_nodes(max_nodes: Any) -> int | None:
-    if max_nodes is not None and (not is_integer(max_nodes) or not 2 <= max_nodes < 2**30):
-        raise ValueError(
-            f"max_nodes must be an integer from 2 to 2**30 - 1 (or None: capacity // {ROWS_PER_NODE}); "
-            f"got {max_nodes!r}"
-        )
-    return None if max_nodes is None else int(max_nodes)
-
-
-def reserved_sizes(max_nodes: int) -> tuple[int, int, int]:
-    """The map's fixed capacities for ``max_nodes``: nodes (one more, for the one inserted before
-    room is made), neighbourhood edge records, search cells."""
-    nodes = max_nodes + 1
-    return nodes, max(16, EDGES_PER_NODE * nodes), max(4, nodes // NODES_PER_CELL)
-
-
-_MAP_BYTES: dict[int, tuple[int, int, int, int]] = {}
-
-
-def map_nbytes(state_dim: int, max_nodes: int) -> int:
-    """The bytes of the map of a coverage memory with ``max_nodes`` (fixed from the start): a
-    reserved map's ``nbytes`` is affine in its node, edge-record and cell capacities, so it is
-    read off three small maps once per ``state_dim``, exactly."""
-    if state_dim not in _MAP_BYTES:
-
-        def measure(nodes: int, edges: int, cells: int) -> int:
-            m = new_map(state_dim)
-            m.reserve(nodes, edges, cells)
-            return m.nbytes
-
-        base = measure(128, 512, 16)
-        per_node = measure(129, 512, 16) - base
-        per_edge = measure(128, 513, 16) - base
-        per_cell = measure(128, 512, 17) - base
-        fixed = base - 128 * per_node - 512 * per_edge - 16 * per_cell
-        _MAP_BYTES[state_dim] = (fixed, per_node, per_edge, per_cell)
-    fixed, per_node, per_edge, per_cell = _MAP_BYTES[state_dim]
-    nodes, edges, cells = reserved_sizes(max_nodes)
-    return fixed + max(nodes, 64) * per_node + edges * per_edge + cells * per_cell
-
-
-def choice_full_nbytes(state_dim: int, capacity: int, max_nodes: int | None) -> int:
-    """The bytes of the choice for ``capacity`` rows, fixed from the start but for the index of
-    rows, which grows with them: that index full, the nearest-node cache, the map."""
-    L = max_nodes or default_max_nodes(capacity)
-    nodes = max(reserved_sizes(L)[0], 64)
-    return NodeRows.full_nbytes(capacity, nodes) + NEAREST_NBYTES * nodes + map_nbytes(state_dim, L)
-
-
-def new_map(
-    state_dim: int, seed: Any = 0, activation_threshold: float = 1.0, habituation_threshold: float = 0.8
-) -> GWRReplay:
-    # plain GWR (no contexts): a state's region is where it lies, not how the agent got there
-    return GWRReplay(
-        state_dim,
-        1,
-        activation_threshold=activation_threshold,
-        habituation_threshold=habituation_threshold,
-        context_depth=0,
-        seed=seed,
-    )
 
 
 @numba.njit(cache=True)
