@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 # isort: off
-from mapreplay.integrations.sb3 import algo_class  # first: it says how to install SB3 if missing
+from mapreplay.integrations.sb3_algos import algo_class  # first: it says how to install SB3 if missing
 import gymnasium as gym
 import torch as th
 from gymnasium import spaces
