@@ -176,8 +176,10 @@ def bench_rows(sizes: list[int], reps: int, D: int, A: int, seed: int) -> None:
     print(
         f"row memories, d={D}, A={A}, float32 rows; each filled, then fed as many again; {reps} timed calls"
     )
-    header = (f"{'rows':>8} | {'add cov':>8} {'add FIFO':>8} {'add res':>8} {'ratio':>6} | {'sample cov':>10} "
-              f"{'FIFO':>7} {'res':>7} {'ratio':>6} | {'nodes':>6} {'merges':>7} | {'fill s':>7}")  # fmt: skip
+    header = (
+        f"{'rows':>8} | {'add cov':>8} {'add FIFO':>8} {'add res':>8} {'ratio':>6} | "
+        f"{'sample cov':>10} {'FIFO':>7} {'res':>7} {'ratio':>6} | {'nodes':>6} {'merges':>7} | {'fill s':>7}"
+    )
     print(header)
     print("-" * len(header))
     for n in sizes:
@@ -193,8 +195,8 @@ def bench_rows(sizes: list[int], reps: int, D: int, A: int, seed: int) -> None:
         adds, samples = {}, {}
         for key, mem in mems.items():
 
-            def feed(i: int, mem: object = mem) -> None:
-                t = 2 * n + i
+            def feed(i: int, mem: object = mem, start: int = 2 * n) -> None:
+                t = start + i
                 mem.add(walk[t], actions[t], walk[t + 1], 0.0, False)  # type: ignore[attr-defined]
 
             adds[key] = median_us(feed, reps)

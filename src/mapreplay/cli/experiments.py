@@ -44,7 +44,8 @@ class Sweep:
     ray_temp_dir: Annotated[
         Path | None,
         tyro.conf.arg(
-            help=f"Ray's temp dir (at most {MAX_RAY_TEMP_LEN} characters; default $TMPDIR/mr-<hash>, or /tmp/mr-<hash> where that is too long)."
+            help=f"Ray's temp dir (at most {MAX_RAY_TEMP_LEN} characters; default $TMPDIR/mr-<hash>, "
+            "or /tmp/mr-<hash> where that is too long)."
         ),
     ] = None
     quiet: Flag = False

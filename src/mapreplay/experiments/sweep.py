@@ -44,7 +44,8 @@ down, for runs that are no longer on disk; ``plot`` labels it ``FIFO ≡ a_T = 0
 one. The setting runs in the first phase.
 
 Ray: one CPU and one torch thread per trial. Locally ``ray.init(num_cpus=N)`` starts a Ray of its
-own, with a short temp dir of its own (``$TMPDIR/mr-<hash>``, or ``/tmp/mr-<hash>`` where that path is too long: Ray's sockets live there and their
+own, with a short temp dir of its own (``$TMPDIR/mr-<hash>``, or ``/tmp/mr-<hash>`` where that
+path is too long: Ray's sockets live there and their
 paths may not exceed 107 characters), so a sweep never joins or disturbs another Ray on the
 machine. ``--address auto`` (or ``ray://…``, ``host:port``) runs on an existing cluster; then
 ``--storage`` must be a folder every node sees (NFS). ``--local`` runs without Ray.

@@ -318,7 +318,7 @@ class GWRReplay(NodeStorage):
                   f32(p["tau_n"] * p["kappa"]), f32(p["tau_n"]))  # fmt: skip
         nbrs = self.neighbours.neighbours(b)
         nodes = self._nodes()
-        adapt(b, nbrs, target, *nodes, self.nodes.h, *consts)  # type: ignore[call-arg]
+        adapt(b, nbrs, target, *nodes, self.nodes.h, *consts)
         self.cells.moved(np.append(nbrs, b), nodes)  # the search's bounds cover them again
 
     def _link(self, p: int, j: int, action: np.ndarray, reward: float) -> None:
@@ -344,7 +344,7 @@ class GWRReplay(NodeStorage):
         if self.K == 0:
             return
         ch.context = np.empty((self.K, self.state_dim), np.float32)
-        next_context(*self._nodes(), b, np.float32(self.params["beta"]), ch.context)  # type: ignore[call-arg]
+        next_context(*self._nodes(), b, np.float32(self.params["beta"]), ch.context)
 
     # =========================================================================================
     # best-matching units (mypy types numba kernels as Dispatcher, whose stub takes no arguments)
@@ -361,7 +361,7 @@ class GWRReplay(NodeStorage):
         """Gamma-GWR distance of the nodes ``rows``, in float64:
         ``alpha_0 ||x - w_j|| + sum_k alpha_k ||C_k - c_{j,k}||`` (Euclidean, not squared)."""
         idx = np.arange(self.n)[rows] if isinstance(rows, slice) else np.asarray(rows, np.int64)
-        return distances(target.astype(np.float64), *self._nodes(), self.alpha, idx)  # type: ignore[call-arg]
+        return distances(target.astype(np.float64), *self._nodes(), self.alpha, idx)
 
     def _bmus(self, target: np.ndarray) -> tuple[int, int, float]:
         """Exact BMU and second BMU (ties to the lower index), and the BMU's distance; also
@@ -371,7 +371,7 @@ class GWRReplay(NodeStorage):
         T = target.astype(np.float64)
         b, s, dist, self._nearest = self.cells.search(T, self._nodes(), self.alpha)
         if self.n < self._brute_below:  # tests compare the two
-            b, s, dist = brute_force(T, *self._nodes(), self.alpha, self.n)  # type: ignore[call-arg]
+            b, s, dist = brute_force(T, *self._nodes(), self.alpha, self.n)
         return b, s, dist
 
     # =========================================================================================

@@ -167,8 +167,9 @@ class RowMemory:
         version = check_format_version(path, meta, cls.KIND, cls.FORMAT_VERSION)
         try:
             dtype = meta.get("storage_dtype", "float32") if version >= cls.DTYPE_SINCE else "float32"
-            mem = cls(meta.get("state_dim"), meta.get("action_dim"), meta.get("capacity"),  # type: ignore[call-arg]
-                      storage_dtype=dtype, **keywords)  # fmt: skip
+            make: Any = cls  # a subclass, whose constructor takes these
+            mem = make(meta.get("state_dim"), meta.get("action_dim"), meta.get("capacity"),
+                       storage_dtype=dtype, **keywords)  # fmt: skip
             budget = meta.get("capacity_bytes") if version >= cls.DTYPE_SINCE else None
             if budget is not None:
                 if not is_integer(budget) or mem.full_nbytes_now() > budget:

@@ -77,8 +77,9 @@ class Rows:
 
     def gather(self, idx: np.ndarray) -> Batch:
         f32 = np.float32  # (a no-op for float32 storage: fancy indexing has copied already)
-        return Batch(self.states[idx].astype(f32, copy=False), self.actions[idx].astype(f32, copy=False),
-                     self.next_states[idx].astype(f32, copy=False), self.rewards[idx], self.dones[idx])  # fmt: skip
+        states, actions = self.states[idx].astype(f32, copy=False), self.actions[idx].astype(f32, copy=False)
+        next_states = self.next_states[idx].astype(f32, copy=False)
+        return Batch(states, actions, next_states, self.rewards[idx], self.dones[idx])
 
     @property
     def row_nbytes(self) -> int:

@@ -35,7 +35,7 @@ class TrainConfig:
     env: str = "InvertedPendulum-v5"
     """Gymnasium environment id (Box observations and actions)."""
     memory: Literal["gwr", "fifo", "reservoir", "coverage"] = "gwr"
-    """Replay memory: gwr (the map, GWR-R), fifo (baseline), reservoir (uniform) or coverage (rows kept by a map)."""
+    """Replay memory: gwr (the map, GWR-R), fifo (baseline), reservoir (uniform), coverage (map-kept rows)."""
     seed: int = 0
     """Seeds torch, numpy, the environment, its action space and the memory."""
     max_timesteps: int = 100_000
@@ -77,9 +77,9 @@ class TrainConfig:
     capacity: int = DEFAULT_CAPACITY
     """Capacity in transitions of the fifo, reservoir and coverage memories (not gwr)."""
     capacity_bytes: int | str | None = None
-    """A byte budget instead (3.5MB, 512KiB: kB/MB/GB powers of 1000, KiB/MiB/GiB of 1024): the largest capacity that fits."""
+    """A byte budget instead: the largest capacity that fits (3.5MB, 512KiB; kB, MB, GB: powers of 1000)."""
     storage_dtype: Literal["float32", "float16"] = "float32"
-    """States, next states and actions of fifo, reservoir and coverage rows: float32 or float16 (half the bytes)."""
+    """States, next states and actions of fifo, reservoir and coverage rows: float32, or float16 (half)."""
     coverage_sampling: Literal["row", "node"] = "row"
     """coverage: sample rows uniformly (row), or a node uniformly and then one of its rows (node)."""
     coverage_max_nodes: int | None = None
@@ -257,8 +257,9 @@ def _check_row_memory(cfg: TrainConfig) -> None:
     if cfg.capacity_bytes is not None:
         parse_bytes(cfg.capacity_bytes)
         if cfg.memory not in ROW_MEMORIES:
-            raise ValueError(f"capacity_bytes sizes the {', '.join(ROW_MEMORIES)} memories; memory {cfg.memory!r} "
-                             "grows with its thresholds (for a map of a given size, set activation_threshold)")  # fmt: skip
+            raise ValueError(f"capacity_bytes sizes the {', '.join(ROW_MEMORIES)} memories; memory "
+                             f"{cfg.memory!r} grows with its thresholds (for a map of a given size, set "
+                             "activation_threshold)")  # fmt: skip
         if cfg.capacity != DEFAULT_CAPACITY:
             raise ValueError(f"give capacity or capacity_bytes, not both; got capacity={cfg.capacity!r} and "
                              f"capacity_bytes={cfg.capacity_bytes!r}")  # fmt: skip

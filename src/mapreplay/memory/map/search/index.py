@@ -103,7 +103,7 @@ class CellIndex:
             for j in members:
                 d2 = ((centres - nodes[0][j].astype(np.float64)) ** 2).sum(axis=1)
                 d2[c] = np.inf
-                link(j, int(np.argmin(d2)), *nodes, self.centres, self.radii, self.head, self.nxt,  # type: ignore[call-arg]
+                link(j, int(np.argmin(d2)), *nodes, self.centres, self.radii, self.head, self.nxt,
                      self.count, self.cell_of)  # fmt: skip
             return c
         if self.n_cells == len(self.head):
@@ -121,9 +121,9 @@ class CellIndex:
         """Node j (already stored) joins cell c; a cell grown past its limit is split."""
         self.n = n
         self.proj.changed(np.array([j]), nodes[0], n)
-        link(j, c, *nodes, self.centres, self.radii, self.head, self.nxt, self.count, self.cell_of)  # type: ignore[call-arg]
+        link(j, c, *nodes, self.centres, self.radii, self.head, self.nxt, self.count, self.cell_of)
         if self.count[c] > max(MIN_SPLIT, math.isqrt(n) // 2) and (new := self._reserve_cell(c, nodes)) >= 0:
-            split(c, new, *nodes, alpha, self.centres, self.radii, self.head, self.nxt, self.count,  # type: ignore[call-arg]
+            split(c, new, *nodes, alpha, self.centres, self.radii, self.head, self.nxt, self.count,
                   self.cell_of)  # fmt: skip
             self.moves[c] = self.moves[new] = 0
 
@@ -131,7 +131,7 @@ class CellIndex:
         """Nodes ``js`` moved: their cells' radii cover them again; a cell whose members have
         moved as often as it has members is re-measured."""
         self.proj.changed(js, nodes[0], self.n)
-        moved(js, *nodes, self.centres, self.radii, self.head, self.nxt, self.count, self.moves,  # type: ignore[call-arg]
+        moved(js, *nodes, self.centres, self.radii, self.head, self.nxt, self.count, self.moves,
               self.cell_of)  # fmt: skip
 
     def _relink(self, j: int, to: int) -> int:
@@ -156,7 +156,7 @@ class CellIndex:
 
     def search(self, T: np.ndarray, nodes: tuple, alpha: np.ndarray) -> tuple[int, int, float, int]:
         P = self.proj
-        b, s, dist, c, opened = search_cells(T, *nodes, alpha, self.centres, self.radii, self.head,  # type: ignore[call-arg]
+        b, s, dist, c, opened = search_cells(T, *nodes, alpha, self.centres, self.radii, self.head,
                                              self.nxt, self.n_cells, P.search_args(), self.n)  # fmt: skip
         self.fallbacks += P.active and opened > self.n_cells // OPEN_SHARE  # (the pass was taken)
         if opened > self.n_cells // PROJECT_SHARE and self.n_cells >= MIN_CELLS and self.max_cells is None:
