@@ -1,6 +1,10 @@
 """results: which config entries make a setting, and what older run folders meant."""
 
-from mapreplay.experiments.results import GWR_ONLY, run_config, signature
+import math
+
+import pytest
+
+from mapreplay.experiments.results import GWR_ONLY, run_config, setting_of, signature
 from mapreplay.training.config import GWR_KEYS, TrainConfig
 
 
@@ -58,3 +62,22 @@ def test_authors_code_runs_are_a_group_of_their_own():
     authors = setting_of({**cfg.to_dict(), "variant": "authors-code", "sampling": "edge-count"})
     assert (paper.group, paper.label) == ("a_T", "a_T = 0.96")
     assert (authors.group, authors.label) == ("authors", "a_T = 0.96, h_T = 1, authors' code")
+
+
+@pytest.mark.parametrize(("config", "group", "label", "value"), [
+    ({"memory": "fifo", "capacity_bytes": 3_520_000}, "fifo", "FIFO 3.52 MB", 3_520_000),
+    ({"memory": "fifo", "capacity_bytes": "3.52MB", "storage_dtype": "float16"}, "fifo",
+     "FIFO 3.52 MB float16", 3_520_000),
+    ({"memory": "fifo", "storage_dtype": "float16"}, "fifo", "baseline float16", math.nan),  # never fills
+    ({"memory": "fifo"}, "baseline", "baseline", math.nan),
+    ({"memory": "reservoir", "capacity": 20_000}, "reservoir", "reservoir 20000", 20_000),
+    ({"memory": "reservoir", "capacity_bytes": 1_864_212, "storage_dtype": "float16"}, "reservoir",
+     "reservoir 1.86 MB float16", 1_864_212),
+    ({"memory": "coverage", "capacity_bytes": 3_520_000}, "coverage", "coverage 3.52 MB", 3_520_000),
+    ({"memory": "coverage", "capacity_bytes": 3_520_000, "storage_dtype": "float16",
+      "coverage_sampling": "node"}, "coverage", "coverage 3.52 MB float16, node sampling", 3_520_000),
+])  # fmt: skip
+def test_the_row_memories_settings(config, group, label, value):
+    s = setting_of({"max_timesteps": 130_000, **config})
+    assert (s.group, s.label) == (group, label)
+    assert s.value == value or (math.isnan(s.value) and math.isnan(value))

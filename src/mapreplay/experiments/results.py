@@ -99,20 +99,8 @@ def setting_of(config: dict[str, Any], meta: dict[str, Any] | None = None) -> Se
     """
     meta = meta or {}
     memory = str(config.get("memory", "gwr"))
-    if memory == "fifo":
-        capacity = int(config.get("capacity", 1_000_000))
-        match = meta.get("match")
-        if isinstance(match, dict) and match.get("label"):  # even one that never fills
-            return Setting("fifo", f"FIFO ≡ {_matched(match)}", math.nan)
-        if capacity >= int(config.get("max_timesteps", 0)):
-            return Setting(BASELINE, BASELINE)
-        return Setting("fifo", f"FIFO {capacity}", float(capacity))
-    if memory == "reservoir":
-        capacity = int(config.get("capacity", 1_000_000))
-        match = meta.get("match")
-        if isinstance(match, dict) and match.get("label"):
-            return Setting("reservoir", f"reservoir ≡ {_matched(match)}", math.nan)
-        return Setting("reservoir", f"reservoir {capacity}", float(capacity))
+    if memory in ("fifo", "reservoir", "coverage"):
+        return _row_setting(memory, config, meta)
     a_t = _num(config.get("activation_threshold"))
     h_t = _num(config.get("habituation_threshold"))
     if config.get("variant", "paper") == "authors-code":  # a group of its own: not the paper's trials
@@ -123,6 +111,40 @@ def setting_of(config: dict[str, Any], meta: dict[str, Any] | None = None) -> Se
     if a_t >= 1 and h_t < 1:
         return Setting("h_T", f"h_T = {_fmt(h_t)}", h_t)
     return Setting("gwr", f"a_T = {_fmt(a_t)}, h_T = {_fmt(h_t)}", a_t)
+
+
+def _row_setting(memory: str, config: dict[str, Any], meta: dict[str, Any]) -> Setting:
+    """A row memory's setting: its size (rows, or a byte budget), its storage dtype, and for the
+    coverage memory its sampling. A float32 FIFO that never fills is the baseline."""
+    budget = config.get("capacity_bytes")
+    capacity = int(config.get("capacity", 1_000_000))
+    dtype = " float16" if config.get("storage_dtype", "float32") == "float16" else ""
+    size = _fmt_budget(budget) if budget is not None else str(capacity)
+    name = {"fifo": "FIFO", "reservoir": "reservoir", "coverage": "coverage"}[memory]
+    match = meta.get("match")
+    if memory != "coverage" and isinstance(match, dict) and match.get("label"):  # even one that never fills
+        return Setting(memory, f"{name} ≡ {_matched(match)}{dtype}", math.nan)
+    if memory == "fifo" and budget is None and capacity >= int(config.get("max_timesteps", 0)):
+        return Setting(BASELINE, BASELINE) if not dtype else Setting("fifo", f"baseline{dtype}", math.nan)
+    if memory == "coverage" and config.get("coverage_sampling", "row") == "node":
+        dtype += ", node sampling"
+    value = float(capacity) if budget is None else float(_budget_bytes(budget))
+    return Setting(memory, f"{name} {size}{dtype}", value)
+
+
+def _budget_bytes(budget: Any) -> int:
+    from mapreplay.memory.budget import parse_bytes
+
+    try:
+        return parse_bytes(budget)
+    except ValueError:
+        return 0
+
+
+def _fmt_budget(budget: Any) -> str:
+    """``3.52 MB``: a byte budget as its label shows it."""
+    n = _budget_bytes(budget)
+    return f"{n / 1e6:.3g} MB" if n else str(budget)
 
 
 def _matched(match: dict[str, Any]) -> str:

@@ -75,7 +75,8 @@ def tradeoff_figure(summary: pd.DataFrame) -> Any:
     # each group its marker, name and colour, the same in every panel
     markers = {"a_T": ("o", "a_T trials", "C0"), "h_T": ("^", "h_T trials", "C1"),
                "gwr": ("s", "GWR-R other", "C5"), "fifo": ("x", "FIFO (smaller)", "C2"),
-               "reservoir": ("+", "reservoir", "C4"), "authors": ("D", "authors' code", "C3"),
+               "reservoir": ("+", "reservoir", "C4"), "coverage": ("P", "coverage", "C6"),
+               "authors": ("D", "authors' code", "C3"),
                BASELINE: ("*", "baseline", "black")}  # fmt: skip
     panels = (("final_nodes_mean", "final memory size (nodes / rows)"),
               ("final_bytes_mean", "final memory (MiB)"))  # fmt: skip

@@ -36,6 +36,7 @@ from pathlib import Path
 import pandas as pd
 
 from mapreplay.experiments.results import BASELINE, RunFolderError, find_run_dirs, is_complete, load_run
+from mapreplay.plots import budget as plots_budget
 from mapreplay.plots import diversity as plots_diversity
 from mapreplay.plots import forgetting as plots_forgetting
 from mapreplay.plots.figures import curve_figure, tradeoff_figure
@@ -107,8 +108,8 @@ def make_report(
 
     figures: list[str] = []
     groups = set(curves["group"])
-    if groups & {"a_T", "gwr", "fifo", "reservoir", "authors"} or groups == {BASELINE}:
-        fig = curve_figure(curves, {BASELINE, "a_T", "gwr", "fifo", "reservoir", "authors"},
+    if groups & {"a_T", "gwr", "fifo", "reservoir", "coverage", "authors"} or groups == {BASELINE}:
+        fig = curve_figure(curves, {BASELINE, "a_T", "gwr", "fifo", "reservoir", "coverage", "authors"},
                             "Activation threshold trials (h_T = 1) and baseline")  # fmt: skip
         figures += save_figure(fig, out_dir, "fig2_activation")
     if "h_T" in groups:
@@ -117,6 +118,9 @@ def make_report(
     figures += save_figure(tradeoff_figure(summary), out_dir, "fig4_tradeoff")
     # drawn when runs logged their columns
     task_figures, task_files, forgetting_md = plots_forgetting.write(runs, table, root, out_dir)
+    budget_figures, budget_files, budget_md = plots_budget.write(runs, table, root, out_dir)
+    task_figures, task_files = task_figures + budget_figures, task_files + budget_files
+    forgetting_md = "\n".join(x for x in (forgetting_md, budget_md) if x)
     diversity_figures, diversity_files = plots_diversity.write(runs, table, root, out_dir)
     figures += task_figures + diversity_figures
     written += task_files + diversity_files + figures

@@ -36,6 +36,8 @@ def fmt_bytes(n: float) -> str:
 def fmt_pm(mean: float, std: float, digits: int = 1) -> str:
     if not math.isfinite(mean):
         return "–"
+    if not math.isfinite(std):  # one seed: no spread to show
+        return f"{mean:.{digits}f}"
     return f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
@@ -101,7 +103,7 @@ def report_markdown(
         # Tables 2-4: the a_T block (with the baseline), then the h_T block, then the rest
         rows = []
         blocks = [("a_T", {BASELINE, "a_T"}), ("h_T", {"h_T"}),
-                  ("other", {"gwr", "fifo", "reservoir", "authors"})]  # fmt: skip
+                  ("other", {"gwr", "fifo", "reservoir", "coverage", "authors"})]  # fmt: skip
         for block, groups in blocks:
             first = True
             for _, r in s[s["group"].isin(groups)].iterrows():

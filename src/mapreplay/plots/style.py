@@ -14,7 +14,16 @@ from mapreplay.experiments.results import BASELINE
 
 # The paper's order (Figures 2-4); other environments follow alphabetically.
 ENV_ORDER = ["InvertedPendulum-v5", "Reacher-v5", "HalfCheetah-v5", "Walker2d-v5"]
-GROUP_ORDER = {BASELINE: 0, "a_T": 1, "h_T": 2, "gwr": 3, "fifo": 4, "reservoir": 5, "authors": 6}
+GROUP_ORDER = {
+    BASELINE: 0,
+    "a_T": 1,
+    "h_T": 2,
+    "gwr": 3,
+    "fifo": 4,
+    "reservoir": 5,
+    "coverage": 6,
+    "authors": 7,
+}
 FIG_FORMATS = ("png", "pdf")
 # Figures 2 and 3: a sweep's own settings take a colour scale; the comparisons beside it (a
 # smaller FIFO, a reservoir, the authors' code) these colours, and dotted lines
