@@ -40,7 +40,7 @@ def test_storage_grows_by_a_quarter_up_to_capacity(compact):
     mem = FIFOReplay(17, 6, capacity=3000, compact=compact)
     per_row = (17 + 6 + 1 + (0 if compact else 17 + 1)) * 4  # compact: state, action, reward
     side = 16 * (17 * 4 + 4 + 1) if compact else 0  # 16 side entries: next state, row number, done
-    assert mem.nbytes == 1024 * per_row + side
+    assert mem.nbytes == 0  # an empty buffer allocates nothing (issue 25); its first add 1024 rows
     allocated = []
     for _ in range(3100):
         mem.add(np.zeros(17), np.zeros(6), np.zeros(17), 0.0, False)  # one chain: side stays at 16

@@ -45,7 +45,9 @@ def test_the_capacity_found_fits_and_one_more_row_does_not(cls):
 def test_nbytes_at_follows_the_growth_of_a_real_buffer():
     # capacity 5000 filled to 1500 rows: 1024 rows grown by 1.25 to 1280, then 1600
     assert Rows.nbytes_at(4, 1, 5000, 1500) == 1600 * 44 == filled(FIFOReplay, 4, 1, 5000, 1500).nbytes
-    assert Rows.nbytes_at(4, 1, 5000, 0) == 1024 * 44 == FIFOReplay(4, 1, capacity=5000).nbytes
+    # an empty store allocates no row (issue 25); its first add allocates 1024
+    assert Rows.nbytes_at(4, 1, 5000, 0) == 0 == FIFOReplay(4, 1, capacity=5000).nbytes
+    assert Rows.nbytes_at(4, 1, 5000, 1) == 1024 * 44 == filled(FIFOReplay, 4, 1, 5000, 1).nbytes
     assert Rows.nbytes_at(4, 1, 300, 300) == 300 * 44 == filled(ReservoirReplay, 4, 1, 300, 500).nbytes
 
 

@@ -101,6 +101,20 @@ def grown(capacity: int, need: int) -> int:
     return new
 
 
+# the most bytes an array allocates before its contents call for more: a new store's first rows,
+# a new map's first nodes and cells. So a memory of large vectors (d = 65,536: 256 KiB a state)
+# starts with one row or two nodes, not 1,024 rows (805 MB), and a file of few rows loads in
+# about the bytes it holds (a load stays within 3x the file plus 256 KiB). Every memory of the
+# project's tasks (rows below 192 bytes, nodes below 3 KiB) starts as it always did.
+FIRST_BYTES = 192 * 1024
+
+
+def first_capacity(default: int, item_nbytes: int, least: int = 1) -> int:
+    """The items an array first allocates: ``default``, or fewer where that many would take more
+    than :data:`FIRST_BYTES` (``item_nbytes`` each), but at least ``least``."""
+    return max(least, min(default, FIRST_BYTES // max(int(item_nbytes), 1)))
+
+
 def capacity_bound(first: int, need: int) -> int:
     """The largest capacity that :func:`grown` can have given an array that started with
     ``first`` items and has had to hold at most ``need``: an array that never grew keeps

@@ -39,7 +39,7 @@ from mapreplay.memory.map.chains import Chain, Chains
 from mapreplay.memory.map.edges import SlabGraph
 from mapreplay.memory.map.gwr_file import FLOAT16_MAX, FORMAT_VERSION, STORED_LIMIT  # noqa: F401  (re-exported)
 from mapreplay.memory.map.neighbours import NeighbourEdges
-from mapreplay.memory.map.nodes import FIRST_CAPACITY, NodeTable, node_columns
+from mapreplay.memory.map.nodes import NodeTable, node_columns
 from mapreplay.memory.map.params import (  # noqa: F401  (re-exported: older imports name them here)
     CONTEXT_DTYPES,
     F16_WHY,
@@ -57,7 +57,7 @@ from mapreplay.memory.map.params import (  # noqa: F401  (re-exported: older imp
 from mapreplay.memory.map.samplers import Sampler, gather_batch, make_sampler
 from mapreplay.memory.map.search import CellIndex
 from mapreplay.memory.map.search.distance import brute_force, distances, next_context
-from mapreplay.memory.map.storage import NodeStorage
+from mapreplay.memory.map.storage import NodeStorage, first_capacities
 
 
 class GWRReplay(NodeStorage):
@@ -113,16 +113,18 @@ class GWRReplay(NodeStorage):
 
         self.rng = np.random.default_rng(seed)
         self.n = 0
-        # w_j, c_{j,1..K}, h_j, d_j: one spec (memory/nodes.py) for every per-node array
-        self.nodes = NodeTable(node_columns(self.state_dim, self.K, self._ctx_dtype), FIRST_CAPACITY)
-        self.cells = CellIndex(self.K + 1, self.state_dim, FIRST_CAPACITY)
+        # w_j, c_{j,1..K}, h_j, d_j: one spec (memory/nodes.py) for every per-node array; 64
+        # nodes and 4 search cells first, fewer for large states (storage.first_capacities)
+        cap, cells = first_capacities(self.state_dim, self.K, self._ctx_dtype)
+        self.nodes = NodeTable(node_columns(self.state_dim, self.K, self._ctx_dtype), cap)
+        self.cells = CellIndex(self.K + 1, self.state_dim, cap, cells)
         self.temporal = SlabGraph(
             {"count": (np.int32, ()), "action": (np.float32, (self.action_dim,)), "reward": (np.float32, ())},
-            node_capacity=FIRST_CAPACITY,
+            node_capacity=cap,
         )
-        self.neighbours = NeighbourEdges(node_capacity=FIRST_CAPACITY)
+        self.neighbours = NeighbourEdges(node_capacity=cap)
         # which node a replayed transition starts from (memory/samplers.py), chosen once here
-        self.sampler: Sampler = make_sampler(p["sampling"], FIRST_CAPACITY)
+        self.sampler: Sampler = make_sampler(p["sampling"], cap)
         self._n_trans = 0  # linked transitions (= sum of T^C)
         self._chains = Chains(self.K, self.state_dim)  # the temporal streams, by chain id
         self._nearest = 0  # the cell nearest the last input (where a node inserted for it goes)

@@ -119,6 +119,12 @@ def save_npz_atomic(
 
 
 MAX_HEADER_CHARS = 2**20  # the JSON header (a few KB; MT19937's state is the largest part, 7 KB)
+# members of a memory file: a map has 33, a coverage memory 42; a zip's central directory lists
+# each in 46 bytes plus its name and extras (about 100 bytes for np.savez's). Both are checked
+# before zipfile reads the directory, which makes an object per entry (a file of 200k empty
+# members cost 12x its size)
+MAX_MEMBERS = 64
+MAX_DIRECTORY_BYTES = MAX_MEMBERS * 512
 # what a damaged zip or .npy header raises while it is parsed (zipfile and numpy.lib.format
 # raise these for bad magic numbers, sizes, CRCs, flags, compression methods and headers)
 _DAMAGED = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError, IndexError, TypeError,
@@ -150,9 +156,11 @@ class MemoryFile:
     def __init__(self, path: str | os.PathLike[str], kind: str | None):
         self.path = str(path)
         size = os.path.getsize(path)  # FileNotFoundError, as open() would raise
+        self.named: set[str] = {"meta"}  # the members a loader has asked for (require, read)
         try:
+            _check_directory(self.path, size)
             self._zip = zipfile.ZipFile(path)
-        except FileNotFoundError:
+        except (FileNotFoundError, MemoryFileError):
             raise
         except _DAMAGED as exc:
             raise MemoryFileError(f"{self.path!r} is not a readable memory file ({exc})") from exc
@@ -178,8 +186,12 @@ class MemoryFile:
             infos = self._zip.infolist()
             for info in infos:
                 if not info.filename.endswith(".npy"):
-                    continue  # np.savez writes nothing else; nothing else is read
+                    raise self._error(f"holds the member {info.filename!r}; a memory file holds only .npy "
+                                      "members, as save() writes them")  # fmt: skip
                 name = info.filename[:-4]
+                if name in out:
+                    raise self._error(f"holds the member {name!r} twice; save() writes each member once "
+                                      "(a reader would see only one of the copies)")  # fmt: skip
                 if info.compress_type != zipfile.ZIP_STORED:
                     raise self._error(
                         f"member {name!r} is compressed; memory files hold stored (uncompressed) "
@@ -254,6 +266,7 @@ class MemoryFile:
     ) -> None:
         """Every named member present with the given shape (``None``: any length) and dtype
         (exactly), as declared; nothing is read."""
+        self.named.update(shapes)
         require_arrays(self.path, self.declared, shapes)
         require_dtypes(self.path, self.declared, dtypes or {})
 
@@ -263,6 +276,47 @@ class MemoryFile:
         """The named members (read-only arrays), once :meth:`require` accepts them."""
         self.require(shapes, dtypes)
         return {name: self._read(name, self.declared[name]) for name in shapes}
+
+
+    def known(self, *names: str) -> None:
+        """Members a loader knows but does not read (an older format's, rebuilt on load)."""
+        self.named.update(names)
+
+    def check_members(self) -> None:
+        """``MemoryFileError`` naming the members no loader asked for: a file of its kind holds
+        none (save() writes only its own), so such a file is damaged or was made by hand."""
+        unknown = sorted(set(self.declared) - self.named)
+        if unknown:
+            names = ", ".join(repr(n) for n in unknown[:5]) + (" ..." if len(unknown) > 5 else "")
+            raise self._error(f"holds members a {self.meta.get('kind')} file does not have: {names}")
+
+
+def _check_directory(path: str, size: int) -> None:
+    """``MemoryFileError`` when the zip's end record lists more than :data:`MAX_MEMBERS`
+    members, or a central directory over :data:`MAX_DIRECTORY_BYTES`; read from the file's last
+    bytes, before zipfile builds an object per entry. A file with no end record is left to
+    zipfile to refuse."""
+    with open(path, "rb") as fh:
+        tail = min(size, 22 + 65535)  # the end record and the longest comment
+        fh.seek(size - tail)
+        data = fh.read(tail)
+        at = data.rfind(b"PK\x05\x06")
+        if at < 0 or len(data) - at < 22:
+            return
+        entries, directory = struct.unpack("<10xHL6x", data[at : at + 22])
+        locator = data[at - 20 : at] if at >= 20 else b""
+        if (entries == 0xFFFF or directory == 0xFFFFFFFF) and locator[:4] == b"PK\x06\x07":
+            (record,) = struct.unpack("<8xQ4x", locator)  # the zip64 end record's offset
+            if 0 <= record <= size - 56:
+                fh.seek(record)
+                big = fh.read(56)
+                if big[:4] == b"PK\x06\x06":
+                    entries, directory = struct.unpack("<32xQQ8x", big)
+    if entries > MAX_MEMBERS or directory > MAX_DIRECTORY_BYTES:
+        raise MemoryFileError(
+            f"{path!r} lists {entries:,} members in a directory of {directory:,} bytes; a memory file "
+            f"holds at most {MAX_MEMBERS} ({MAX_DIRECTORY_BYTES:,} bytes), as save() writes them"
+        )
 
 
 def open_npz(path: str | os.PathLike[str], kind: str | None) -> MemoryFile:

@@ -154,7 +154,9 @@ class RowMemory:
     def load(cls: type[M], path: str | os.PathLike[str]) -> M:
         """A memory saved by :meth:`save`, continuing exactly where it was."""
         with open_npz(path, cls.KIND) as f:
-            return cls._load(path, f)
+            mem = cls._load(path, f)
+            f.check_members()
+            return mem
 
     @classmethod
     def _load(cls: type[M], path: Any, f: MemoryFile) -> M:

@@ -23,17 +23,23 @@ from mapreplay.memory.base import (
     MemoryFile,
     MemoryFileError,
     capacity_bound,
+    first_capacity,
     grown,
     require_values,
 )
 
-INITIAL_ROWS = 1024  # rows allocated by a new store (fewer if capacity is smaller)
+# rows a store allocates at its first add (fewer if capacity is smaller, or if 1,024 rows would
+# take more than base.FIRST_BYTES); an empty store allocates none
+INITIAL_ROWS = 1024
 
 
-def allocated_rows(capacity: int, size: int) -> int:
-    """The rows a store that has been filled to ``size`` has allocated; a loaded store
-    allocates the same, so ``nbytes`` does not change across a save and load."""
-    return min(capacity, grown(min(capacity, INITIAL_ROWS), size))
+def allocated_rows(capacity: int, size: int, row_nbytes: int = 0) -> int:
+    """The rows a store of rows of ``row_nbytes`` bytes that has been filled to ``size`` has
+    allocated (none while it is empty); a loaded store allocates the same, so ``nbytes`` does
+    not change across a save and load, and a file of few rows loads into few rows."""
+    if size <= 0:
+        return 0
+    return min(capacity, grown(min(capacity, first_capacity(INITIAL_ROWS, row_nbytes)), size))
 
 
 def _grow(arr: np.ndarray, rows: int) -> np.ndarray:
@@ -53,7 +59,7 @@ class Rows:
     ):
         self.state_dim, self.action_dim, self.capacity = state_dim, action_dim, capacity
         self.dtype = np.dtype(dtype)
-        n = allocated_rows(capacity, size)
+        n = allocated_rows(capacity, size, self.row_nbytes)
         self.states = np.zeros((n, state_dim), self.dtype)
         self.actions = np.zeros((n, action_dim), self.dtype)
         self.next_states = np.zeros((n, state_dim), self.dtype)
@@ -69,7 +75,7 @@ class Rows:
     ) -> None:
         """Write row ``i`` (``size``: the rows in use before this write; unused here)."""
         if i >= len(self):
-            rows = min(self.capacity, grown(len(self), i + 1))
+            rows = _more_rows(self.capacity, len(self), i + 1, self.row_nbytes)
             for f in self.FIELDS:
                 setattr(self, f, _grow(getattr(self, f), rows))
         self.states[i], self.actions[i], self.next_states[i] = s, a, s2
@@ -92,7 +98,8 @@ class Rows:
         """What :attr:`nbytes` is for a store of ``capacity`` filled to ``size`` rows, read off
         the real allocation: a one-row store's bytes (every field of one row, in its dtype)
         times the rows :func:`allocated_rows` gives (the growth by ``base.GROWTH``)."""
-        return allocated_rows(capacity, size) * cls(state_dim, action_dim, 1, 1, dtype).nbytes
+        row = cls(state_dim, action_dim, 1, 1, dtype).nbytes
+        return allocated_rows(capacity, size, row) * row
 
     @classmethod
     def full_nbytes(cls, state_dim: int, action_dim: int, capacity: int, dtype: Any = np.float32) -> int:
@@ -162,6 +169,14 @@ class Rows:
         return rows
 
 
+def _more_rows(capacity: int, allocated: int, need: int, row_nbytes: int) -> int:
+    """The rows to grow a store of ``allocated`` rows to, to hold ``need``: the first allocation
+    for an empty store, else by the growth factor (at most ``capacity``)."""
+    if allocated == 0:
+        return allocated_rows(capacity, need, row_nbytes)
+    return min(capacity, grown(allocated, need))
+
+
 def require_finite(path: Any, name: str, arr: np.ndarray) -> None:
     """Finite values (float32's or float16's range: every finite one), as add stores them."""
     lim = FLOAT16_MAX if arr.dtype == np.float16 else FLOAT32_MAX
@@ -195,12 +210,15 @@ class ChainedRows:
     ):  # fmt: skip
         self.state_dim, self.action_dim, self.capacity = state_dim, action_dim, capacity
         self.dtype = np.dtype(dtype)
-        n = allocated_rows(capacity, size)
+        self.index_dtype = np.dtype(np.int32 if capacity <= np.iinfo(np.int32).max else np.int64)
+        n = allocated_rows(capacity, size, self.row_nbytes)
         self.states = np.zeros((n, state_dim), self.dtype)
         self.actions = np.zeros((n, action_dim), self.dtype)
         self.rewards = np.zeros((n, 1), np.float32)
-        m = min(capacity, self.INITIAL_SLOTS) if slots is None else slots
-        self.index_dtype = np.dtype(np.int32 if capacity <= np.iinfo(np.int32).max else np.int64)
+        # side entries: none while the ring is empty; then min(capacity, 16), or fewer where 16
+        # states would take more than base.FIRST_BYTES
+        self.first_slots = min(capacity, first_capacity(self.INITIAL_SLOTS, self._slot_bytes()))
+        m = (self.first_slots if size else 0) if slots is None else slots
         self.side_rows = np.zeros(m, self.index_dtype)
         self.side_next = np.zeros((m, state_dim), self.dtype)
         self.side_dones = np.zeros(m, np.uint8)
@@ -210,6 +228,11 @@ class ChainedRows:
     def __len__(self) -> int:
         """Allocated rows."""
         return len(self.states)
+
+    @property
+    def row_nbytes(self) -> int:
+        """Bytes of one row of the ring (state, action, reward; no side entry)."""
+        return (self.state_dim + self.action_dim) * self.dtype.itemsize + 4
 
     @property
     def slots(self) -> int:
@@ -243,11 +266,11 @@ class ChainedRows:
         if size == cap and self.nb and self.side_rows[m - self.nb] == i:
             self.nb -= 1  # row i, the oldest, is overwritten: its entry goes with it
         if i >= len(self):
-            rows = min(cap, grown(len(self), i + 1))
+            rows = _more_rows(cap, len(self), i + 1, self.row_nbytes)
             self.states, self.actions = _grow(self.states, rows), _grow(self.actions, rows)
             self.rewards = _grow(self.rewards, rows)
         if self.chain_ends == m:
-            self._grow_side(min(cap, grown(m, m + 1)))
+            self._grow_side(self.first_slots if m == 0 else min(cap, grown(m, m + 1)))
         self.states[i], self.actions[i], self.rewards[i, 0] = s, a, r
         j = self.nf
         self.side_rows[j], self.side_next[j], self.side_dones[j] = i, s2, d
@@ -347,14 +370,19 @@ class ChainedRows:
         dt = np.dtype(dtype)
         dtypes = {"states": dt, "actions": dt, "rewards": np.float32,
                   "side_rows": np.int64, "side_next_states": dt, "side_dones": np.uint8}  # fmt: skip
-        # side entries: from min(capacity, 16), grown (up to capacity) when every entry is in use,
-        # and in use are at most the rows in use: at most capacity_bound(first, size)
-        first = min(capacity, cls.INITIAL_SLOTS)
-        bound = min(capacity, capacity_bound(first, size))
-        if isinstance(slots, bool) or not isinstance(slots, int) or not max(k, 1) <= slots <= bound:
+        # side entries: none while empty, then from the first allocation, grown (up to capacity)
+        # when every entry is in use, and in use are at most the rows in use: at most
+        # capacity_bound(first, size). Versions before 0.2 began with min(capacity, 16) whatever
+        # the states' size, and allocated them empty too: such a claim loads, lowered to this bound
+        first = cls(d, a, capacity, 0, 0, dtype).first_slots
+        bound = min(capacity, capacity_bound(first, size)) if size else 0
+        older = min(capacity, capacity_bound(min(capacity, cls.INITIAL_SLOTS), size))
+        low = max(k, 1) if size else 0
+        if isinstance(slots, bool) or not isinstance(slots, int) or not low <= slots <= max(bound, older):
             raise MemoryFileError(f"{path!r}: inconsistent index arrays of a compact FIFO: side_slots "
-                                  f"{slots!r} is not between {max(k, 1)} (side_rows' length) and {bound} "
+                                  f"{slots!r} is not between {low} (side_rows' length) and {max(bound, older)} "
                                   f"(what the growth policy gives {size} rows)")  # fmt: skip
+        slots = min(slots, bound)
         f.require(shapes, dtypes)
         arrays = f.read(shapes, dtypes)
         for name in ("states", "actions", "rewards", "side_next_states"):

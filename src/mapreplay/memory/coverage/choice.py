@@ -340,4 +340,5 @@ def load_choice(path: str | os.PathLike[str]) -> CoverageChoice:
                 raise
             raise MemoryFileError(f"{str(path)!r} has an invalid CoverageChoice header ({exc})") from exc
         choice.restore_choice(path, f, meta)
+        f.check_members()
     return choice

@@ -10,6 +10,7 @@ from typing import Any
 from mapreplay.memory.checks import is_integer
 from mapreplay.memory.coverage.node_rows import NodeRows
 from mapreplay.memory.gwr import GWRReplay
+from mapreplay.memory.map.storage import first_capacities
 
 ROWS_PER_NODE = 16  # max_nodes = capacity // 16 by default
 EDGES_PER_NODE = 2  # neighbourhood edge records reserved a node; past them the oldest edge goes
@@ -59,14 +60,20 @@ def map_nbytes(state_dim: int, max_nodes: int) -> int:
         _MAP_BYTES[state_dim] = (fixed, per_node, per_edge, per_cell)
     fixed, per_node, per_edge, per_cell = _MAP_BYTES[state_dim]
     nodes, edges, cells = reserved_sizes(max_nodes)
-    return fixed + max(nodes, 64) * per_node + edges * per_edge + cells * per_cell
+    return fixed + max(nodes, first_nodes(state_dim)) * per_node + edges * per_edge + cells * per_cell
+
+
+def first_nodes(state_dim: int) -> int:
+    """The nodes a new coverage map has allocated before it is reserved (reserve keeps at least
+    those): 64, fewer for large states (:func:`~mapreplay.memory.map.storage.first_capacities`)."""
+    return first_capacities(state_dim, 0, "float32")[0]
 
 
 def choice_full_nbytes(state_dim: int, capacity: int, max_nodes: int | None) -> int:
     """The bytes of the choice for ``capacity`` rows, fixed from the start but for the index of
     rows, which grows with them: that index full, the nearest-node cache, the map."""
     L = max_nodes or default_max_nodes(capacity)
-    nodes = max(reserved_sizes(L)[0], 64)
+    nodes = max(reserved_sizes(L)[0], first_nodes(state_dim))
     return NodeRows.full_nbytes(capacity, nodes) + NEAREST_NBYTES * nodes + map_nbytes(state_dim, L)
 
 

@@ -40,6 +40,7 @@ from mapreplay.memory.map.neighbours import NeighbourEdges
 from mapreplay.memory.map.nodes import FIRST_CAPACITY, NodeTable, file_spec, node_columns
 from mapreplay.memory.map.samplers import make_sampler
 from mapreplay.memory.map.search import CellIndex
+from mapreplay.memory.map.storage import FIRST_CELLS, first_capacities
 
 # the map class (mapreplay.memory.gwr.GWRReplay) is passed in: this module sits below it
 GWRReplay = Any
@@ -85,7 +86,9 @@ def state(mem: GWRReplay) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
 def load(cls: type[GWRReplay], path: str | os.PathLike[str]) -> GWRReplay:
     """The map :func:`save` wrote to ``path`` (any format version this code knows)."""
     with open_npz(path, cls.KIND) as f:
-        return read(cls, path, f)
+        mem = read(cls, path, f)
+        f.check_members()
+        return mem
 
 
 def read(cls: type[GWRReplay], path: Any, f: MemoryFile, meta: dict[str, Any] | None = None,
@@ -129,6 +132,7 @@ def read(cls: type[GWRReplay], path: Any, f: MemoryFile, meta: dict[str, Any] | 
         "t_reward": ((used,), f32), "t_arena": ((), i64),
     })  # fmt: skip
     if version == 1:
+        f.known("nb_free", "nb_capacity")  # format 1's edge-id free list: rebuilt on migration
         f.require({"nb_nbr": (None,)})
         nb_used = f.declared["nb_nbr"].shape[0]
         spec.update({
@@ -155,11 +159,15 @@ def read(cls: type[GWRReplay], path: Any, f: MemoryFile, meta: dict[str, Any] | 
             node_cap, trans_cap = _reserved_capacities(path, arrays, version, n, node_cap, trans_cap,
                                                        reserved)  # fmt: skip
         else:
+            first = first_capacities(d, K, ctx_dtype)
             node_cap, trans_cap = _capacities(path, arrays, version, n, n_trans, node_cap, trans_cap,
-                                              per_transition, removal)  # fmt: skip
+                                              per_transition, removal, first)  # fmt: skip
         _check_values(path, arrays, ctx_dtype)
         mem = cls(d, A, **params)
-        mem.nodes = NodeTable(mem.nodes.columns, node_cap)
+        # the new map's own first nodes and cells go before the file's are allocated
+        columns, cells = mem.nodes.columns, mem.cells.head.shape[0]
+        mem.nodes, mem.cells = NodeTable(columns, 0), CellIndex(K + 1, d, 0, 0)
+        mem.nodes = NodeTable(columns, node_cap)
         mem.n = n
         mem.nodes.restore(arrays, n)
         mem.temporal.restore("t_", arrays, n, node_cap)
@@ -186,7 +194,7 @@ def read(cls: type[GWRReplay], path: Any, f: MemoryFile, meta: dict[str, Any] | 
         mem.sampler = make_sampler(p["sampling"], node_cap)
         mem.sampler.restore(arrays, n, out, trans_cap)
         mem._n_trans = n_trans
-        mem.cells = CellIndex(K + 1, d, node_cap)
+        mem.cells = CellIndex(K + 1, d, node_cap, cells if version == 1 else 0)
         if version == 1:  # format 1 had no search cells: build them, node by node
             _build_cells(mem, n)
         else:
@@ -229,26 +237,31 @@ def _v1_neighbour_pairs(arrays: dict[str, np.ndarray], n: int) -> list[tuple[int
 
 def _capacities(
     path: Any, arrays: dict[str, np.ndarray], version: int, n: int, n_trans: int, node_cap: int,
-    trans_cap: int, per_transition: bool, removal: bool,
+    trans_cap: int, per_transition: bool, removal: bool, first: tuple[int, int],
 ) -> tuple[int, int]:  # fmt: skip
     """The node and transition-index capacities to load with, after every capacity the file
     claims is checked against what the growth policy can have given its contents
     (:func:`~mapreplay.memory.base.capacity_bound`); ``arrays``' arena and record capacities are
     replaced by the ones to load with. A claim above the bound is refused, except where the map
     can have shrunk since it grew (``remove_isolated_nodes``: nodes and their transitions go),
-    where it is lowered to the bound: a loaded map never holds more than its contents justify."""
+    where it is lowered to the bound: a loaded map never holds more than its contents justify.
+    ``first``: the map's first nodes and cells (:func:`~mapreplay.memory.map.storage.first_capacities`);
+    a file written before they depended on the states' size (64 nodes, 4 cells) claims up to
+    ``older``, which is accepted and lowered to the bound too."""
 
-    def bounded(name: str, claim: int, need: int, bound: int, shrinks: bool, what: str) -> int:
+    def bounded(
+        name: str, claim: int, need: int, bound: int, shrinks: bool, what: str, older: int = 0
+    ) -> int:  # fmt: skip
         if not need <= claim < 2**31:
             raise MemoryFileError(f"{str(path)!r}: {name} is {claim}, which does not fit {need} {what} "
                                   "(expected at least that, below 2**31)")  # fmt: skip
         if claim <= bound:
             return claim
-        if shrinks:
+        if shrinks or claim <= older:
             return bound
         raise MemoryFileError(
             f"{str(path)!r}: {name} is {claim}, more than the growth policy gives {need} {what} "
-            f"(at most {bound}); the file is damaged"
+            f"(at most {max(bound, older)}); the file is damaged"
         )
 
     used = len(arrays["t_nbr"])
@@ -260,9 +273,9 @@ def _capacities(
         arrays["t_arena"] = np.array(used, np.int64)
         arrays["nb_arena"] = np.array(len(arrays["nb_nbr"]), np.int64)
         return n, n_trans * per_transition
-    # nodes: from FIRST_CAPACITY, grown to hold n (never fewer, unless nodes were removed)
-    node_cap = bounded("header field 'node_capacity'", node_cap, n, capacity_bound(FIRST_CAPACITY, n),
-                       removal, "nodes")  # fmt: skip
+    # nodes: from the first capacity, grown to hold n (never fewer, unless nodes were removed)
+    node_cap = bounded("header field 'node_capacity'", node_cap, n, capacity_bound(first[0], n), removal,
+                       "nodes", capacity_bound(FIRST_CAPACITY, n))  # fmt: skip
     # transition index (edge-count only): from FIRST_CAPACITY, grown to hold n_trans
     if per_transition:
         trans_cap = bounded("header field 'trans_capacity'", trans_cap, n_trans,
@@ -284,10 +297,10 @@ def _capacities(
     meta[0] = bounded("array 'nb_meta' (its capacity)", int(meta[0]), records, capacity_bound(16, records),
                       False, "edge records")  # fmt: skip
     arrays["nb_meta"] = meta
-    # search cells: from 4, grown to hold every cell ever made (cells are never dropped)
+    # search cells: from the first capacity, grown to hold every cell ever made (never dropped)
     k = len(arrays["cell_head"])
-    cells = bounded("array 'cell_capacity'", int(arrays["cell_capacity"]), max(k, 1), capacity_bound(4, k),
-                    False, "search cells")  # fmt: skip
+    cells = bounded("array 'cell_capacity'", int(arrays["cell_capacity"]), max(k, 1), capacity_bound(first[1], k),
+                    False, "search cells", capacity_bound(FIRST_CELLS, k))  # fmt: skip
     arrays["cell_capacity"] = np.array(cells, np.int64)
     return node_cap, trans_cap
 

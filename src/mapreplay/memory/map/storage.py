@@ -4,14 +4,30 @@ one of them, and a fixed reservation for a map of fixed bytes."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
+from mapreplay.memory.base import first_capacity
 from mapreplay.memory.map.chains import Chain, Chains
 from mapreplay.memory.map.edges import SlabGraph
 from mapreplay.memory.map.neighbours import NeighbourEdges
-from mapreplay.memory.map.nodes import NodeTable
+from mapreplay.memory.map.nodes import FIRST_CAPACITY, NodeTable, node_columns
 from mapreplay.memory.map.samplers import Sampler
 from mapreplay.memory.map.search import CellIndex
+
+FIRST_CELLS = 4  # the search cells a new map allocates (fewer for large states: first_capacities)
+
+
+def first_capacities(state_dim: int, context_depth: int, context_dtype: Any) -> tuple[int, int]:
+    """The nodes and search cells a new map of these dimensions allocates: :data:`FIRST_CAPACITY`
+    nodes and :data:`FIRST_CELLS` cells, or fewer where they would take more than
+    ``base.FIRST_BYTES`` (at least the 2 nodes a map starts with and 1 cell). A map of 65,536-d
+    states (1.3 MB a node) starts with 2 nodes and 1 cell, and a file of 4 such nodes loads in
+    about its size; every map of the project's tasks starts with 64 and 4, as it always did."""
+    node = sum(c.row_nbytes for c in node_columns(state_dim, context_depth, context_dtype))
+    cell = (context_depth + 1) * (state_dim + 1) * 8 + 12  # centres and radii (float64), 3 int32
+    return first_capacity(FIRST_CAPACITY, node, 2), first_capacity(FIRST_CELLS, cell, 1)
 
 
 class NodeStorage:
@@ -87,7 +103,7 @@ class NodeStorage:
                 or not low <= value < 2**31
             ):
                 raise ValueError(f"{name} must be an integer from {low} to 2**31 - 1; got {value!r}")
-        nodes = max(int(nodes), self.nodes.capacity)  # (a new map has FIRST_CAPACITY already)
+        nodes = max(int(nodes), self.nodes.capacity)  # (a new map has its first capacity already)
         if nodes != self.nodes.capacity:
             self._grow_nodes(nodes, exact=True)
         self.neighbours.reserve_records(int(edge_records))
