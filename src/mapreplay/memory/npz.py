@@ -277,7 +277,6 @@ class MemoryFile:
         self.require(shapes, dtypes)
         return {name: self._read(name, self.declared[name]) for name in shapes}
 
-
     def known(self, *names: str) -> None:
         """Members a loader knows but does not read (an older format's, rebuilt on load)."""
         self.named.update(names)

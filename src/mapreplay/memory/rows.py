@@ -83,8 +83,9 @@ class Rows:
 
     def gather(self, idx: np.ndarray) -> Batch:
         f32 = np.float32  # (a no-op for float32 storage: fancy indexing has copied already)
-        return Batch(self.states[idx].astype(f32, copy=False), self.actions[idx].astype(f32, copy=False),
-                     self.next_states[idx].astype(f32, copy=False), self.rewards[idx], self.dones[idx])  # fmt: skip
+        states, actions = self.states[idx].astype(f32, copy=False), self.actions[idx].astype(f32, copy=False)
+        next_states = self.next_states[idx].astype(f32, copy=False)
+        return Batch(states, actions, next_states, self.rewards[idx], self.dones[idx])
 
     @property
     def row_nbytes(self) -> int:
@@ -377,10 +378,10 @@ class ChainedRows:
         first = cls(d, a, capacity, 0, 0, dtype).first_slots
         bound = min(capacity, capacity_bound(first, size)) if size else 0
         older = min(capacity, capacity_bound(min(capacity, cls.INITIAL_SLOTS), size))
-        low = max(k, 1) if size else 0
-        if isinstance(slots, bool) or not isinstance(slots, int) or not low <= slots <= max(bound, older):
+        low, high = (max(k, 1) if size else 0), max(bound, older)
+        if isinstance(slots, bool) or not isinstance(slots, int) or not low <= slots <= high:
             raise MemoryFileError(f"{path!r}: inconsistent index arrays of a compact FIFO: side_slots "
-                                  f"{slots!r} is not between {low} (side_rows' length) and {max(bound, older)} "
+                                  f"{slots!r} is not between {low} (side_rows' length) and {high} "
                                   f"(what the growth policy gives {size} rows)")  # fmt: skip
         slots = min(slots, bound)
         f.require(shapes, dtypes)
