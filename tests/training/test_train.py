@@ -78,7 +78,8 @@ def test_run_folder(runs, memory):
 def test_fifo_stores_every_step(runs):
     rows = read_metrics(runs["fifo"])
     assert [r["memory_size"] for r in rows] == [0, 120, 240, 300]
-    assert [r["memory_bytes"] for r in rows] == [1024 * 44] * 4  # 1024 rows of (4+1+4+1+1) f32
+    # none at step 0 (an empty buffer allocates no rows), then 1024 rows of (4+1+4+1+1) f32
+    assert [r["memory_bytes"] for r in rows] == [0] + [1024 * 44] * 3
 
 
 def test_reservoir_memory_run(tmp_path):
@@ -86,7 +87,7 @@ def test_reservoir_memory_run(tmp_path):
     run = train(small(tmp_path, "reservoir", capacity=200))
     rows = read_metrics(run)
     assert [r["memory_size"] for r in rows] == [0, 120, 200, 200]
-    assert [r["memory_bytes"] for r in rows] == [200 * 44] * 4  # 200 rows of (4+1+4+1+1) f32
+    assert [r["memory_bytes"] for r in rows] == [0] + [200 * 44] * 3  # 200 rows of (4+1+4+1+1) f32
     mem = ReservoirReplay.load(run / "memory.npz")
     assert (len(mem), mem.seen, mem.capacity) == (200, 300, 200)
     assert json.loads((run / "summary.json").read_text())["memory"] == "reservoir"
