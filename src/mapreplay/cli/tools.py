@@ -155,13 +155,25 @@ class Inspect:
 
     def run(self, given: Mapping[str, str], rest: Sequence[str]) -> int:
         from mapreplay.memory.base import MemoryFileError
-        from mapreplay.memory.report import describe
+        from mapreplay.memory.report import describe, memory_file
+        from mapreplay.training.rundir import held_memory_bytes
 
         try:
-            print(describe(self.path))
-        except (FileNotFoundError, MemoryFileError) as exc:
-            raise UsageError(str(exc)) from None
+            file = memory_file(self.path)
+            held = held_memory_bytes(file) if file != self.path.expanduser() else None
+            print(describe(file, held))
+        except (OSError, MemoryFileError) as exc:
+            raise UsageError(path_error(self.path, exc)) from None
         return 0
+
+
+def path_error(path: Path, exc: BaseException) -> str:
+    """One line for an error reading or writing ``path``: an ``OSError`` the system raised
+    (no message of ours) as the path and its reason, any other as its message."""
+    if isinstance(exc, OSError) and exc.strerror:
+        where = exc.filename if exc.filename is not None else path
+        return f"{str(where)!r}: {exc.strerror}"
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
 
 @dataclass
@@ -192,8 +204,8 @@ class Show:
                 height=self.size[1],
                 max_edges=self.max_edges,
             )
-        except (FileNotFoundError, ValueError) as exc:  # MemoryFileError is a ValueError
-            raise UsageError(str(exc).splitlines()[0]) from None
+        except (OSError, ValueError) as exc:  # MemoryFileError is a ValueError
+            raise UsageError(path_error(self.out, exc)) from None
         print(f"wrote {out}")
         return 0
 

@@ -22,11 +22,17 @@ KINDS: dict[str, Any] = {k.KIND: k for k in (GWRReplay, FIFOReplay, ReservoirRep
 
 
 def memory_file(path: str | os.PathLike[str]) -> Path:
-    """The memory file ``path`` names: itself, or a run folder's final or newest checkpoint's."""
+    """The memory file ``path`` names: itself, or a run folder's final or newest checkpoint's;
+    ``FileNotFoundError`` (one line, naming ``path``) for anything else, a name the system
+    refuses (over 255 characters, say) included."""
     path = Path(path).expanduser()
-    if path.is_file():
+    try:
+        is_file, is_dir = path.is_file(), path.is_dir()
+    except OSError as exc:  # ENAMETOOLONG and the like: is_file() lets them through
+        raise FileNotFoundError(f"{str(path)!r} cannot be read ({exc.strerror or exc})") from None
+    if is_file:
         return path
-    if not path.is_dir():
+    if not is_dir:
         raise FileNotFoundError(f"{str(path)!r} is neither a memory file nor a run folder")
     if (path / "memory.npz").is_file():
         return path / "memory.npz"
@@ -48,8 +54,11 @@ def load_memory(path: str | os.PathLike[str]) -> Any:
     return cls.load(file)
 
 
-def describe(path: str | os.PathLike[str]) -> str:
-    """The text ``mapreplay inspect`` prints."""
+def describe(path: str | os.PathLike[str], held: tuple[int, int] | None = None) -> str:
+    """The text ``mapreplay inspect`` prints. ``held``: for a run folder's memory, the bytes its
+    run logged for it and the step it logged them at (``metrics.csv``), shown beside the bytes
+    the memory takes loaded: a loaded memory holds what its contents need (a map's search
+    index is rebuilt when first used, capacities a removal left behind are not kept)."""
     file = memory_file(path)
     version = load_npz_header(file).get("version")
     mem = load_memory(file)
@@ -77,7 +86,11 @@ def describe(path: str | os.PathLike[str]) -> str:
                          f"insertion threshold a_T now {mem.activation_threshold:.3g}")  # fmt: skip
         unit = "row"
     total = mem.nbytes
-    lines.append(f"bytes: {total:,} ({total / 2**20:.2f} MiB), {total / max(n, 1):.1f} per {unit}")
+    label = "bytes" if held is None else "bytes loaded"
+    lines.append(f"{label}: {total:,} ({total / 2**20:.2f} MiB), {total / max(n, 1):.1f} per {unit}")
+    if held is not None:
+        lines.append(f"bytes the run held: {held[0]:,} ({held[0] / 2**20:.2f} MiB) at step {held[1]:,} "
+                     "(its metrics.csv)")  # fmt: skip
     budget = getattr(mem, "capacity_bytes", None)
     if budget is not None:
         lines.append(f"budget: {format_bytes(budget)}; {100 * total / budget:.1f} % in use now, "

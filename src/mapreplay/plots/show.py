@@ -17,6 +17,7 @@ The image is exactly ``width`` x ``height`` pixels.
 from __future__ import annotations
 
 import os
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -90,21 +91,32 @@ def draw(
     height: int = HEIGHT,
     max_edges: int = MAX_EDGES,
 ) -> Path:
-    """Draw the memory at ``path`` (a file or a run folder) into the PNG ``out``."""
+    """Draw the memory at ``path`` (a file or a run folder) into the PNG ``out`` (``~`` is the
+    home folder), written atomically: ``ValueError`` (one line, naming the file) for an ``out``
+    that is a folder or lies under a file, or a memory with nothing to draw; an ``OSError``
+    names ``out`` (a read-only folder). Nothing is written then."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out = Path(out)
+    out = Path(out).expanduser()
     if out.suffix.lower() != ".png":
         raise ValueError(f"--out must name a .png file; got {str(out)!r}")
+    if out.is_dir():
+        raise ValueError(f"--out {str(out)!r} is a folder; name the .png file to write")
+    above = next((p for p in out.parents if p.exists()), None)
+    if above is not None and not above.is_dir():
+        raise ValueError(f"--out {str(out)!r} lies under {str(above)!r}, which is a file, not a folder")
     if width < 100 or height < 100:
         raise ValueError(f"the image must be at least 100 x 100 pixels; got {width} x {height}")
     if max_edges < 0:
         raise ValueError(f"--max-edges must be a non-negative integer; got {max_edges}")
     file = memory_file(path)
     mem = load_memory(file)
+    if len(mem) == 0:  # a map always has 2 nodes; rows may be none
+        kind = type(mem).__name__
+        raise ValueError(f"{str(file)!r} holds an empty {kind} (no transitions): nothing to draw")
     pair = check_dims(dims, mem.state_dim)
     fig = plt.figure(figsize=(width / DPI, height / DPI), dpi=DPI)
     ax = fig.add_subplot()
@@ -115,10 +127,31 @@ def draw(
         widen_flat_axes(ax)
         ax.set_title(f"{file.parent.name}/{file.name}\n{what}", fontsize=9, loc="left")
         out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, dpi=DPI)  # no tight bounding box: the size stays width x height
+        write_figure_atomic(fig, out)  # no tight bounding box: the size stays width x height
     finally:
         plt.close(fig)
     return out
+
+
+def write_figure_atomic(fig: Any, out: Path) -> None:
+    """``fig`` as a PNG at ``out``, through a temporary file in its folder and a rename: a
+    failure (a full disk, a read-only folder) leaves ``out`` as it was, and names it."""
+    from mapreplay.common.files import naming_target, new_file_mode
+
+    tmp = None
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out.parent)
+        with os.fdopen(fd, "wb") as fh:
+            if hasattr(os, "fchmod"):
+                os.fchmod(fh.fileno(), new_file_mode())
+            fig.savefig(fh, dpi=DPI, format="png")
+        os.replace(tmp, out)
+        tmp = None
+    except OSError as exc:
+        raise naming_target(exc, out) from exc
+    finally:
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 def widen_flat_axes(ax: Any) -> None:
