@@ -482,7 +482,8 @@ def test_a_bad_archive_is_refused_and_nothing_is_written(
     new = tmp_path / "new"
     fifo_run(new / "baseline" / f"{RE}__fifo__0", env=RE, returns=[-8, -4, -2],
              sizes=[0, 50, 100], wall_s=[0, 2, 4])  # fmt: skip
-    assert cli_main(["plot", str(new), "--out", str(tmp_path / "rep"), "--archive", str(archive)]) == 1
+    # exit 2 (issue 25): what plot was given, as for a bad argument
+    assert cli_main(["plot", str(new), "--out", str(tmp_path / "rep"), "--archive", str(archive)]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "rep").exists()
 

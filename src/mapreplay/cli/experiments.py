@@ -113,13 +113,21 @@ class Plot:
     for each environment and setting no run folder has (runs whose folders are not kept)."""
 
     def run(self, given: Mapping[str, str], rest: Sequence[str]) -> int:
+        from mapreplay.plots.archive import PlotInputError
         from mapreplay.plots.make import make_report
 
         try:
             files = make_report(self.results_dir, self.out, archive=self.archive)
-        except (FileNotFoundError, ValueError) as exc:
+        except PlotInputError as exc:  # what it was given: a damaged archive, an --out it cannot use
+            print(f"mapreplay plot: {exc}", file=sys.stderr)
+            return 2
+        except (FileNotFoundError, ValueError) as exc:  # no (readable) run folders
             print(f"mapreplay plot: {exc}", file=sys.stderr)
             return 1
+        except OSError as exc:  # a file it could not write (a read-only or full --out)
+            where = exc.filename if exc.filename is not None else self.out
+            print(f"mapreplay plot: cannot write {str(where)!r} ({exc.strerror or exc})", file=sys.stderr)
+            return 2
         print(f"wrote {len(files)} files to {files[0].parent}")
         for f in files:
             print(f"  {f.name}")

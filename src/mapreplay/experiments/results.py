@@ -8,12 +8,13 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from mapreplay.memory.map.params import GWR_KEYS
+from mapreplay.training.metrics import read_metrics_table
 from mapreplay.training.rundir import (
     CONFIG_FILE,
     METRIC_COLUMNS,
@@ -29,7 +30,6 @@ from mapreplay.training.rundir import (
     last_timestep,
     read_json,
     read_json_file,
-    read_metrics,
     run_config,
 )
 
@@ -58,13 +58,31 @@ def is_complete(run_dir: str | os.PathLike[str], max_timesteps: int | None = Non
 def find_run_dirs(root: str | os.PathLike[str]) -> list[Path]:
     """Every folder under ``root`` (any depth, ``root`` included) holding a ``config.json`` and a
     ``metrics.csv``, sorted. Folders whose name starts with ``_`` or ``.`` (Ray Tune's own
-    ``_tune``, hidden files) are not searched."""
-    root = Path(root)
+    ``_tune``, hidden files) are not searched, nor links to folders, nor folders that cannot be
+    read. The walk keeps its own stack (``os.walk`` recurses: 1,100 nested folders were a
+    ``RecursionError``)."""
     found = []
-    for dirpath, dirnames, filenames in os.walk(root):
-        dirnames[:] = sorted(d for d in dirnames if not d.startswith(("_", ".")))
-        if CONFIG_FILE in filenames and METRICS_FILE in filenames:
-            found.append(Path(dirpath))
+    stack = [os.fspath(root)]
+    while stack:
+        top = stack.pop()
+        try:
+            with os.scandir(top) as it:
+                entries = list(it)
+        except OSError:
+            continue
+        files, folders = set(), []
+        for e in entries:
+            try:
+                is_dir = e.is_dir()
+                if is_dir and not e.is_symlink() and not e.name.startswith(("_", ".")):
+                    folders.append(e.path)
+                elif not is_dir:
+                    files.add(e.name)
+            except OSError:
+                continue
+        if CONFIG_FILE in files and METRICS_FILE in files:
+            found.append(Path(top))
+        stack.extend(sorted(folders, reverse=True))
     return sorted(found)
 
 
@@ -158,7 +176,7 @@ class Run:
 
     path: Path
     config: dict[str, Any]
-    rows: list[dict[str, float]]
+    rows: Sequence[dict[str, float]]  # metrics.csv: a typed table (training.metrics.Metrics)
     meta: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -189,9 +207,11 @@ class Run:
         return self.last_timestep >= self.max_timesteps and is_complete(self.path, self.max_timesteps)
 
 
-def load_run(run_dir: str | os.PathLike[str]) -> Run:
+def load_run(run_dir: str | os.PathLike[str], keep: Iterable[str] | None = None) -> Run:
     """Read a run folder; :class:`RunFolderError` naming the file when its ``config.json``,
-    ``metrics.csv`` or ``sweep.json`` is damaged (``metrics.csv`` truncated in a row included)."""
+    ``metrics.csv`` or ``sweep.json`` is damaged (``metrics.csv`` truncated in a row included).
+    ``keep``: the columns of ``metrics.csv`` to keep (all: None); it is read into typed columns
+    (:func:`~mapreplay.training.metrics.read_metrics_table`)."""
     run_dir = Path(run_dir)
     config_path, meta_path = run_dir / CONFIG_FILE, run_dir / SWEEP_META_FILE
     config = run_config(read_json_file(config_path))
@@ -201,7 +221,7 @@ def load_run(run_dir: str | os.PathLike[str]) -> Run:
         _ = (run.setting, run.env, run.seed, run.max_timesteps)
     except (TypeError, ValueError) as exc:
         raise RunFolderError(f"{config_path}: not a readable run config ({_one_line(exc)})") from exc
-    run.rows = read_metrics(run_dir)
+    run.rows = read_metrics_table(run_dir, keep)
     return run
 
 

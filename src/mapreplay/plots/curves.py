@@ -10,7 +10,6 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
 from mapreplay.experiments.results import BASELINE, Run
@@ -29,7 +28,18 @@ def rel_path(run: Run, root: Path) -> str:
 
 def has_column(run: Run, column: str) -> bool:
     """Whether the run logged ``column`` with at least one finite value."""
+    if hasattr(run.rows, "has"):  # the typed table plot reads (mapreplay.training.metrics.Metrics)
+        return bool(run.rows.has(column))
     return any(column in row and math.isfinite(row[column]) for row in run.rows)
+
+
+def columns_of(run: Run, names: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """A run's metrics as columns (arrays), all or ``names``: from its typed table
+    (:class:`~mapreplay.training.metrics.Metrics`), or from a list of rows."""
+    cols = getattr(run.rows, "columns", None)
+    if cols is None:
+        cols = {c: [row[c] for row in run.rows] for c in (run.rows[0] if run.rows else {})}
+    return {c: cols[c] for c in (names or cols) if c in cols}
 
 
 def column_curves(runs: list[Run], labels: dict[str, str], root: Path, column: str) -> pd.DataFrame:
@@ -39,19 +49,15 @@ def column_curves(runs: list[Run], labels: dict[str, str], root: Path, column: s
     for r in runs:
         if not has_column(r, column):
             continue
-        m = pd.DataFrame(r.rows)[["timestep", column]].dropna()
+        m = pd.DataFrame(columns_of(r, ("timestep", column))).dropna()
         frames.append(m.assign(env=r.env, setting=labels[rel_path(r, root)], group=r.setting.group,
                                value=r.setting.value))  # fmt: skip
     if not frames:
         return pd.DataFrame(columns=CURVE_COLUMNS)
     g = pd.concat(frames, ignore_index=True).groupby(["env", "setting", "timestep"], sort=False)
-    df = g.agg(
-        group=("group", "first"),
-        value=("value", "first"),
-        n=(column, "size"),
-        mean=(column, "mean"),
-        std=(column, lambda x: float(np.std(x.to_numpy(dtype=float)))),
-    ).reset_index()
+    df = g.agg(group=("group", "first"), value=("value", "first"), n=(column, "size"), mean=(column, "mean"))
+    df["std"] = g[column].std(ddof=0)  # numpy.std's population form, for every group at once
+    df = df.reset_index()
     from mapreplay.plots.style import sorted_table
 
     return sorted_table(df[CURVE_COLUMNS], extra=["timestep"])

@@ -22,12 +22,12 @@ def write(runs: list[Run], table: pd.DataFrame, root: Path, out: Path) -> tuple[
     anything to draw; returns the figures' and the tables' file names."""
     import matplotlib.pyplot as plt
 
-    from mapreplay.plots.style import colors, env_key, save_figure
+    from mapreplay.plots.style import colors, env_key, save_figure, write_csv
 
     curves = column_curves(runs, label_map(table), root, COLUMN)
     if curves.empty:
         return [], []
-    curves.to_csv(out / CURVES_FILE, index=False)
+    write_csv(curves, out / CURVES_FILE)
     envs = sorted(curves["env"].unique(), key=env_key)
     fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 3.8), squeeze=False)
     for ax, env, letter in zip(axes[0], envs, "ABCDEFGHIJKLMNOP", strict=False):

@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from mapreplay.experiments.results import Run
-from mapreplay.plots.curves import column_curves, draw_lines, has_column, label_map, rel_path
+from mapreplay.plots.curves import column_curves, columns_of, draw_lines, has_column, label_map, rel_path
 
 TASK_A, TASK_B = "eval_return_task_a", "eval_return_task_b"
 FIGURE = "fig5_forgetting"
@@ -50,7 +50,7 @@ def switch_step(run: Run) -> float:
 def run_figures(run: Run) -> dict[str, float]:
     """One run's Table 5 figures: task-A return at the switch and at the end, the fraction kept,
     task-B return at the end, its final bytes."""
-    m = pd.DataFrame(run.rows)
+    m = pd.DataFrame(columns_of(run))
     switch = switch_step(run)
     before = m[m["timestep"] <= switch] if math.isfinite(switch) else m.iloc[:0]
     at_switch = float(before[TASK_A].iloc[-1]) if len(before) else math.nan
@@ -132,17 +132,17 @@ def write(runs: list[Run], table: pd.DataFrame, root: Path, out: Path) -> tuple[
     figures' and the tables' file names and the report's section."""
     import matplotlib.pyplot as plt
 
-    from mapreplay.plots.style import colors, env_key, save_figure
+    from mapreplay.plots.style import colors, env_key, save_figure, write_csv
 
     labels = label_map(table)
     selected = task_runs(runs)
     if not selected:
         return [], [], ""
     t5 = table5(selected, labels, root)
-    t5.to_csv(out / TABLE_FILE, index=False)
+    write_csv(t5, out / TABLE_FILE)
     curves = pd.concat([column_curves(selected, labels, root, col).assign(task=task)
                         for task, col in (("a", TASK_A), ("b", TASK_B))], ignore_index=True)  # fmt: skip
-    curves.to_csv(out / CURVES_FILE, index=False)
+    write_csv(curves, out / CURVES_FILE)
     envs = sorted(curves["env"].unique(), key=env_key)
     fig, axes = plt.subplots(len(envs), 2, figsize=(11, 3.4 * len(envs)), squeeze=False)
     letters = iter("ABCDEFGHIJKLMNOPQRSTUVWXYZ")

@@ -38,10 +38,16 @@ import pandas as pd
 from mapreplay.experiments.results import BASELINE, RunFolderError, find_run_dirs, is_complete, load_run
 from mapreplay.plots import diversity as plots_diversity
 from mapreplay.plots import forgetting as plots_forgetting
+from mapreplay.plots.archive import PlotInputError
 from mapreplay.plots.figures import curve_figure, tradeoff_figure
 from mapreplay.plots.report import report_markdown
-from mapreplay.plots.style import save_figure, sorted_table
+from mapreplay.plots.style import save_figure, sorted_table, write_csv
 from mapreplay.plots.tables import archived_tables, curves_table, runs_table, summary_table
+from mapreplay.training.rundir import DIVERSITY_COLUMN, TASK_COLUMNS, write_atomic
+
+# the columns of metrics.csv that the tables and figures read (the rest is not kept)
+PLOTTED = ("timestep", "eval_return_mean", "memory_size", "memory_bytes", "wall_s", DIVERSITY_COLUMN,
+           *TASK_COLUMNS)  # fmt: skip
 
 
 def warn(msg: str) -> None:
@@ -59,12 +65,19 @@ def make_report(
     be read (a damaged ``config.json``, a truncated ``metrics.csv``) is left out, with a
     ``warn`` line naming it and the file (and a line in ``report.md``); one whose ``state.json``
     says finished but whose metrics stop early is counted as unfinished, with a warning too.
-    ``archive``: a folder of a previous plot's tables, whose runs join these (:func:`archived_tables`)."""
+    ``archive``: a folder of a previous plot's tables, whose runs join these (:func:`archived_tables`).
+    Everything is read and checked before anything is written, and each file is written
+    atomically: :class:`~mapreplay.plots.archive.PlotInputError` (one line) for a damaged archive
+    or an ``out`` that is not a folder, and then nothing is written."""
     import matplotlib
 
     matplotlib.use("Agg")
-    root = Path(results_dir).resolve()
-    out_dir = Path(out).resolve() if out is not None else root / "plots"
+    root = Path(results_dir).expanduser().resolve()
+    out_dir = Path(out).expanduser().resolve() if out is not None else root / "plots"
+    above = next((p for p in (out_dir, *out_dir.parents) if p.exists()), None)
+    if above is not None and not above.is_dir():
+        where = "is a file" if above == out_dir else f"lies under {above}, which is a file"
+        raise PlotInputError(f"--out {out_dir} {where}; name a folder for the figures and tables")
     # run folders inside the output folder are left out, when that folder lies within the results
     # (RESULTS_DIR/plots holds none, but a copy there must not count twice); an output folder
     # above the results (plot docs/results/runs --out docs/results) leaves out nothing
@@ -75,7 +88,7 @@ def make_report(
     runs, skipped = [], []
     for d in dirs:
         try:
-            run = load_run(d)
+            run = load_run(d, keep=PLOTTED)
         except RunFolderError as exc:
             warn(f"left out {d}: {exc}")
             skipped.append(f"`{d.relative_to(root) if d != root else '.'}` ({exc})")
@@ -99,10 +112,12 @@ def make_report(
             table = sorted_table(pd.concat([table, archived], ignore_index=True), extra=["seed"])
             curves = sorted_table(pd.concat([curves, old_curves], ignore_index=True), extra=["timestep"])
     summary = summary_table(table)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out_dir / "runs.csv", index=False)
-    summary.to_csv(out_dir / "summary.csv", index=False)
-    curves.to_csv(out_dir / "curves.csv", index=False)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PlotInputError(f"--out {out_dir}: cannot make the folder ({exc.strerror or exc})") from None
+    for name, df in (("runs.csv", table), ("summary.csv", summary), ("curves.csv", curves)):
+        write_csv(df, out_dir / name)
     written = ["runs.csv", "summary.csv", "curves.csv"]
 
     figures: list[str] = []
@@ -129,6 +144,6 @@ def make_report(
         skipped,
         archive=(Path(archive), n_archived) if archive is not None else None,
     )
-    (out_dir / "report.md").write_text(text + ("\n" + forgetting_md if forgetting_md else ""))
+    write_atomic(out_dir / "report.md", text + ("\n" + forgetting_md if forgetting_md else ""))
     written.append("report.md")
     return [out_dir / w for w in written]

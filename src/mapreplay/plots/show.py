@@ -17,7 +17,6 @@ The image is exactly ``width`` x ``height`` pixels.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ import numpy as np
 from mapreplay.memory.coverage import CoverageReplay
 from mapreplay.memory.gwr import GWRReplay
 from mapreplay.memory.report import load_memory, memory_file
+from mapreplay.plots.style import savefig_atomic
 
 WIDTH, HEIGHT, DPI = 800, 600, 100
 MAX_EDGES = 20_000  # arrows drawn at most (the most visited); more only hide each other
@@ -127,31 +127,10 @@ def draw(
         widen_flat_axes(ax)
         ax.set_title(f"{file.parent.name}/{file.name}\n{what}", fontsize=9, loc="left")
         out.parent.mkdir(parents=True, exist_ok=True)
-        write_figure_atomic(fig, out)  # no tight bounding box: the size stays width x height
+        savefig_atomic(fig, out, "png", DPI)  # no tight bounding box: the size stays width x height
     finally:
         plt.close(fig)
     return out
-
-
-def write_figure_atomic(fig: Any, out: Path) -> None:
-    """``fig`` as a PNG at ``out``, through a temporary file in its folder and a rename: a
-    failure (a full disk, a read-only folder) leaves ``out`` as it was, and names it."""
-    from mapreplay.common.files import naming_target, new_file_mode
-
-    tmp = None
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out.parent)
-        with os.fdopen(fd, "wb") as fh:
-            if hasattr(os, "fchmod"):
-                os.fchmod(fh.fileno(), new_file_mode())
-            fig.savefig(fh, dpi=DPI, format="png")
-        os.replace(tmp, out)
-        tmp = None
-    except OSError as exc:
-        raise naming_target(exc, out) from exc
-    finally:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def widen_flat_axes(ax: Any) -> None:

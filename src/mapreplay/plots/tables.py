@@ -15,29 +15,39 @@ import numpy as np
 import pandas as pd
 
 from mapreplay.experiments.results import BASELINE, Run, signature
+from mapreplay.plots.archive import (  # noqa: F401  (re-exported: mapreplay.plots names them here)
+    ARCHIVE_PREFIX,
+    CURVES_COLUMNS,
+    RUNS_COLUMNS,
+    archived_tables,
+)
+from mapreplay.plots.curves import columns_of
 from mapreplay.plots.style import sorted_table
 
-# the columns of runs.csv and curves.csv (which --archive reads back)
-RUNS_COLUMNS = ["env", "setting", "group", "value", "seed", "complete", "evaluations",
-                "final_timestep", "final_nodes", "final_bytes", "mean_return", "final_return",
-                "runtime_s", "path"]  # fmt: skip
-CURVES_COLUMNS = ["env", "setting", "group", "value", "timestep", "n", "return_mean", "return_std",
-                  "memory_mean", "memory_std"]  # fmt: skip
-ARCHIVE_PREFIX = "archive:"  # the path column of a run that comes from the archive's tables
 # "the last 20k steps" of a run (docs/REPRODUCTION.md, docs/EQUAL_SIZE.md): :func:`last_steps_mean`
 LAST_STEPS = 20_000
 
 
+SWEEP_SETTING = "sweep setting"  # a matched run's setting in its sweep (sweep.json), for its label
+
+
 def disambiguate(runs: list[Run]) -> dict[Path, str]:
     """Labels per run. Runs of one environment that share a label but differ in a setting the
-    label does not show (say ``sampling``) get that difference appended, so they are not averaged
-    together."""
+    label does not show (say ``sampling``: what :func:`~mapreplay.training.rundir.changes_results`
+    counts) get that difference appended, so they are not averaged together. A FIFO matched per
+    seed has one capacity per seed and is still one setting: matched runs differ by their
+    sweep setting instead (two settings with one ``capacity_label`` are not one row)."""
     labels: dict[Path, str] = {}
 
-    def sig(r: Run) -> tuple[tuple[str, str], ...]:
-        # a FIFO matched per seed has one capacity per seed, and is still one setting
+    def values(r: Run) -> dict[str, Any]:
         matched = isinstance(r.meta.get("match"), dict)
-        return signature({k: v for k, v in r.config.items() if not (matched and k == "capacity")})
+        out: dict[str, Any] = {k: v for k, v in r.config.items() if not (matched and k == "capacity")}
+        if matched:
+            out[SWEEP_SETTING] = f"{r.meta.get('sweep')}/{r.meta.get('setting')}"
+        return out
+
+    def sig(r: Run) -> tuple[tuple[str, str], ...]:
+        return signature(values(r))
 
     buckets: dict[tuple[str, str], list[Run]] = defaultdict(list)
     for r in runs:
@@ -48,9 +58,9 @@ def disambiguate(runs: list[Run]) -> dict[Path, str]:
                 labels[r.path] = label
             continue
         keys = sorted({k for r in bucket for k, _ in sig(r)})
-        varying = [k for k in keys if len({repr(r.config.get(k)) for r in bucket}) > 1]
+        varying = [k for k in keys if len({repr(values(r).get(k)) for r in bucket}) > 1]
         for r in bucket:
-            extra = ", ".join(f"{k}={r.config.get(k)}" for k in varying)
+            extra = ", ".join(f"{k}={values(r).get(k)}" for k in varying)
             labels[r.path] = f"{label} [{extra}]"
     return labels
 
@@ -61,7 +71,7 @@ def runs_table(runs: list[Run], root: Path) -> pd.DataFrame:
     rows = []
     for r in runs:
         s = r.setting
-        m = pd.DataFrame(r.rows)
+        m = pd.DataFrame(columns_of(r))
         has = not m.empty
         rows.append(
             {
@@ -149,7 +159,7 @@ def curves_table(runs: list[Run], table: pd.DataFrame, root: Path) -> pd.DataFra
     for r in runs:
         if not r.rows:
             continue
-        m = pd.DataFrame(r.rows)[["timestep", "eval_return_mean", "memory_size"]]
+        m = pd.DataFrame(columns_of(r, ("timestep", "eval_return_mean", "memory_size")))
         rel = str(r.path.relative_to(root)) if r.path != root else "."
         m = m.assign(env=r.env, setting=label_of[rel], group=r.setting.group, value=r.setting.value)
         frames.append(m)
@@ -162,44 +172,10 @@ def curves_table(runs: list[Run], table: pd.DataFrame, root: Path) -> pd.DataFra
         value=("value", "first"),
         n=("eval_return_mean", "size"),
         return_mean=("eval_return_mean", "mean"),
-        return_std=("eval_return_mean", std_over_seeds),
         memory_mean=("memory_size", "mean"),
-        memory_std=("memory_size", std_over_seeds),
-    ).reset_index()
+    )
+    # population stds (numpy.std's), computed by pandas at once rather than a call a group
+    df["return_std"] = g["eval_return_mean"].std(ddof=0)
+    df["memory_std"] = g["memory_size"].std(ddof=0)
+    df = df.reset_index()
     return sorted_table(df[CURVES_COLUMNS], extra=["timestep"])
-
-
-def archived_tables(archive: str | Path, live: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """The rows of a previous plot's ``runs.csv`` and ``curves.csv`` (in ``archive``) for every
-    environment and setting that no run of ``live`` (a :func:`runs_table`) has: runs whose folders
-    are gone but whose figures were kept. Their ``path`` gains the prefix ``archive:``. A missing
-    file or column is a ``ValueError`` that names it."""
-    archive = Path(archive)
-    tables = []
-    for name, cols in (("runs.csv", RUNS_COLUMNS), ("curves.csv", CURVES_COLUMNS)):
-        f = archive / name
-        try:
-            df = pd.read_csv(f)
-        except FileNotFoundError as exc:
-            raise ValueError(
-                f"--archive {archive}: no {name} there (the archive holds a previous "
-                "plot's runs.csv and curves.csv)"
-            ) from exc
-        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-            raise ValueError(f"--archive {archive}: {name} is not a readable CSV ({exc})") from exc
-        missing = [c for c in cols if c not in df.columns]
-        if missing:
-            raise ValueError(
-                f"--archive {archive}: {name} lacks the columns {missing}; expected "
-                f"those `mapreplay plot` writes: {cols}"
-            )
-        tables.append(df[cols])
-    runs, curves = tables
-    have = set(zip(live["env"], live["setting"], strict=True))
-    keep = [(e, s) not in have for e, s in zip(runs["env"], runs["setting"], strict=True)]
-    runs = runs[keep].copy()
-    runs["complete"] = runs["complete"].astype(str).str.lower() == "true"
-    runs["path"] = ARCHIVE_PREFIX + runs["path"].astype(str)
-    kept = set(zip(runs["env"], runs["setting"], strict=True))
-    curves = curves[[(e, s) in kept for e, s in zip(curves["env"], curves["setting"], strict=True)]]
-    return runs.reset_index(drop=True), curves.reset_index(drop=True)

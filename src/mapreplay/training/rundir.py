@@ -29,9 +29,7 @@ import contextlib
 import csv
 import io
 import json
-import math
 import os
-import re
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -246,27 +244,6 @@ def metrics_rows_logged(run_dir: Path) -> int | None:
         return len(read_metrics(run_dir, partial=True))
     except RunFolderError:
         return None
-
-
-def held_memory_bytes(memory: str | os.PathLike[str]) -> tuple[int, int] | None:
-    """The bytes a run logged for one of its memory files, and the step it logged them at:
-    ``memory.npz`` (the final memory) gets the last row of the folder's ``metrics.csv``, a
-    checkpoint's (``checkpoint-NNNNNNNNN/memory.npz``) the last row at or before its step. None
-    for a file that is not a run folder's, or whose folder's metrics cannot be read."""
-    memory = Path(memory)
-    step: float = math.inf
-    run_dir = memory.parent
-    if memory.name == MEMORY_FILE and re.fullmatch(r"checkpoint-\d{9}", run_dir.name):
-        step, run_dir = int(run_dir.name.split("-")[1]), run_dir.parent
-    elif memory.name != MEMORY_FILE or not (run_dir / CONFIG_FILE).is_file():
-        return None
-    try:
-        rows = [r for r in read_metrics(run_dir, partial=True) if r["timestep"] <= step]
-    except (RunFolderError, KeyError):
-        return None
-    if not rows or not all(math.isfinite(rows[-1][k]) for k in ("memory_bytes", "timestep")):
-        return None
-    return int(rows[-1]["memory_bytes"]), int(rows[-1]["timestep"])
 
 
 def last_timestep(run_dir: Path) -> int | None:

@@ -299,8 +299,9 @@ def _capacities(
     arrays["nb_meta"] = meta
     # search cells: from the first capacity, grown to hold every cell ever made (never dropped)
     k = len(arrays["cell_head"])
-    cells = bounded("array 'cell_capacity'", int(arrays["cell_capacity"]), max(k, 1),
-                    capacity_bound(first[1], k), False, "search cells", capacity_bound(FIRST_CELLS, k))  # fmt: skip
+    claim, older = int(arrays["cell_capacity"]), capacity_bound(FIRST_CELLS, k)
+    cells = bounded("array 'cell_capacity'", claim, max(k, 1), capacity_bound(first[1], k), False,
+                    "search cells", older)  # fmt: skip
     arrays["cell_capacity"] = np.array(cells, np.int64)
     return node_cap, trans_cap
 
