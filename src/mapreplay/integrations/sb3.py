@@ -293,11 +293,11 @@ def sb3_memory(cfg: Any) -> dict[str, Any]:
 
         model = make_sb3_model("sb3-td3", cfg.env, seed=cfg.seed, **sb3_memory(cfg))
     """
-    from mapreplay.training.config import memory_capacity
-
     if cfg.memory == "gwr":
         return {"memory": "gwr", "memory_kwargs": cfg.gwr_kwargs(), "buffer_size": 1_000_000}
-    capacity, budget = memory_capacity(cfg)
+    # one of the two, as training.config.memory_capacity gives them (not imported: a layer above)
+    budget = cfg.capacity_bytes
+    capacity = None if budget is not None else cfg.capacity
     if cfg.memory == "fifo":
         if budget is not None or cfg.storage_dtype != "float32":
             raise ValueError(

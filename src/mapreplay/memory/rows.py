@@ -107,28 +107,6 @@ class Rows:
         """The bytes of a full store of ``capacity`` rows: the most it ever holds."""
         return cls.nbytes_at(state_dim, action_dim, capacity, capacity, dtype)
 
-    @classmethod
-    def rows_for_bytes(cls, state_dim: int, action_dim: int, nbytes: int, dtype: Any = np.float32) -> int:
-        """The largest capacity whose store, full, holds at most ``nbytes`` bytes:
-        ``nbytes_at(C, C) <= nbytes < nbytes_at(C + 1, C + 1)``. ``ValueError`` when not even
-        one row fits."""
-        if isinstance(nbytes, bool) or not isinstance(nbytes, (int, np.integer)) or nbytes < 0:
-            raise ValueError(f"nbytes must be a non-negative integer; got {nbytes!r}")
-        one = cls.nbytes_at(state_dim, action_dim, 1, 1, dtype)
-        if nbytes < one:
-            raise ValueError(
-                f"{nbytes} bytes hold no row: a row of state_dim {state_dim}, action_dim "
-                f"{action_dim} takes {one} bytes"
-            )
-        lo, hi = 1, int(nbytes) // one + 1  # nbytes_at(lo) fits; nbytes_at(C, C) >= C * one
-        while hi - lo > 1:  # nbytes_at(C, C) grows with C: the last C that fits
-            mid = (lo + hi) // 2
-            if cls.nbytes_at(state_dim, action_dim, mid, mid, dtype) <= nbytes:
-                lo = mid
-            else:
-                hi = mid
-        return lo
-
     @property
     def nbytes(self) -> int:
         return sum(getattr(self, f).nbytes for f in self.FIELDS)
