@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import tempfile
+from collections.abc import Iterator
+from typing import IO, Any
 
 
 def new_file_mode() -> int:
@@ -34,3 +38,29 @@ def naming_target(exc: OSError, target: str | os.PathLike[str]) -> OSError:
     if not ours or exc.errno is None:
         return exc
     return type(exc)(exc.errno, exc.strerror, target)
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | os.PathLike[str], mode: str = "w", **kw: Any) -> Iterator[IO[Any]]:
+    """A file to write ``path``'s new contents into: a temporary file in its folder, with the
+    mode a new file gets, flushed to disk and renamed over ``path`` when the block ends (so a
+    reader, or a crash, never sees half a file); removed when the block raises. An ``OSError``
+    names ``path``, not the temporary file."""
+    target = os.fspath(path)
+    tmp = None
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=os.path.basename(target) + ".", suffix=".tmp",
+                                   dir=os.path.dirname(target) or ".")  # fmt: skip
+        with os.fdopen(fd, mode, **kw) as fh:
+            if hasattr(os, "fchmod"):  # mkstemp's 0o600 otherwise
+                os.fchmod(fh.fileno(), new_file_mode())
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+        tmp = None
+    except OSError as exc:
+        raise naming_target(exc, target) from exc
+    finally:
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 # the columns of runs.csv and curves.csv (which --archive reads back)
@@ -175,7 +176,15 @@ def spreadsheet_safe(df: pd.DataFrame) -> pd.DataFrame:
     out = df.copy()
     for col in out.columns:
         if out[col].dtype == object or pd.api.types.is_string_dtype(out[col]):
-            out[col] = [
-                "'" + v if isinstance(v, str) and v.startswith(FORMULA_STARTS) else v for v in out[col]
-            ]
+            if out[col].dtype == object:  # str and other objects (NaN) mixed
+                risky = np.array(
+                    [isinstance(v, str) and v.startswith(FORMULA_STARTS) for v in out[col].tolist()],
+                    bool,
+                )
+            else:
+                risky = out[col].str.startswith(FORMULA_STARTS, na=False).to_numpy(dtype=bool)
+            if risky.any():
+                cells = out[col].astype(object).to_numpy().copy()
+                cells[risky] = ["'" + v for v in cells[risky]]
+                out[col] = cells
     return out

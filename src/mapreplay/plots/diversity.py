@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 
 from mapreplay.experiments.results import Run
-from mapreplay.plots.curves import column_curves, draw_lines, label_map
+from mapreplay.plots.curves import column_curves, draw_lines, label_map, legend_loc
 
 COLUMN = "batch_diversity"
 FIGURE = "fig_batch_diversity"
@@ -32,11 +32,11 @@ def write(runs: list[Run], table: pd.DataFrame, root: Path, out: Path) -> tuple[
     fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 3.8), squeeze=False)
     for ax, env, letter in zip(axes[0], envs, "ABCDEFGHIJKLMNOP", strict=False):
         e = curves[curves["env"] == env]
-        draw_lines(ax, e, colors(list(dict.fromkeys(e["setting"]))))
+        draw_lines(ax, e, colors(list(e["setting"].unique())))
         ax.set_title(f"({letter}) Batch diversity, {env}", fontsize=10, loc="left")
         ax.set_xlabel("time step")
         ax.set_ylabel("mean pairwise state distance in a batch")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc=legend_loc(e))
     fig.tight_layout()
     return save_figure(fig, out, FIGURE), [CURVES_FILE]

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 import pandas as pd
 
 from mapreplay.experiments.results import BASELINE
+from mapreplay.plots.curves import drawn
 from mapreplay.plots.style import COMPARISON_COLORS, SWEEP_GROUPS, colors, env_key
 
 if TYPE_CHECKING:
@@ -34,8 +35,9 @@ def curve_figure(curves: pd.DataFrame, groups: set[str], title: str) -> Any:
     letters = iter("ABCDEFGHIJKLMNOPQRSTUVWXYZ")
     for row, env in zip(axes, envs, strict=True):
         e = sel[sel["env"] == env]
-        group_of = dict(zip(e["setting"], e["group"], strict=True))
-        labels = list(dict.fromkeys(e["setting"]))
+        pairs = e[["setting", "group"]].drop_duplicates()  # (unique: a curve may have 600k steps)
+        group_of = dict(zip(pairs["setting"].tolist(), pairs["group"].tolist(), strict=True))
+        labels = list(pairs["setting"].unique())
         palette = colors([lab for lab in labels if group_of[lab] in SWEEP_GROUPS])
         for i, lab in enumerate(lab for lab in labels if group_of[lab] not in SWEEP_GROUPS):
             palette[lab] = COMPARISON_COLORS[i % len(COMPARISON_COLORS)]
@@ -43,13 +45,13 @@ def curve_figure(curves: pd.DataFrame, groups: set[str], title: str) -> Any:
         ax_m: Axes = row[1]
         for lab in labels:
             c = e[e["setting"] == lab].sort_values("timestep")
-            t = c["timestep"].to_numpy(dtype=float)
+            steps = c["timestep"].to_numpy(dtype=float)
             for ax, col in ((ax_r, "return"), (ax_m, "memory")):
-                mu = c[f"{col}_mean"].to_numpy(dtype=float)
-                sd = c[f"{col}_std"].to_numpy(dtype=float)
+                mean, std = c[f"{col}_mean"].to_numpy(dtype=float), c[f"{col}_std"].to_numpy(dtype=float)
+                t, mu, lo, hi = drawn(steps, mean, std)  # (a long curve as its envelope)
                 style = "--" if lab == BASELINE else "-" if group_of[lab] in SWEEP_GROUPS else ":"
                 ax.plot(t, mu, style, color=palette[lab], label=lab, lw=1.4)
-                ax.fill_between(t, mu - sd, mu + sd, color=palette[lab], alpha=0.18, lw=0)
+                ax.fill_between(t, lo, hi, color=palette[lab], alpha=0.18, lw=0)
         ax_r.set_title(f"({next(letters)}) Episode return, {env}", fontsize=10, loc="left")
         ax_m.set_title(f"({next(letters)}) Memory size, {env}", fontsize=10, loc="left")
         ax_r.set_ylabel("evaluation return")

@@ -22,7 +22,15 @@ import numpy as np
 import pandas as pd
 
 from mapreplay.experiments.results import Run
-from mapreplay.plots.curves import column_curves, columns_of, draw_lines, has_column, label_map, rel_path
+from mapreplay.plots.curves import (
+    column_curves,
+    columns_of,
+    draw_lines,
+    has_column,
+    label_map,
+    legend_loc,
+    rel_path,
+)
 
 TASK_A, TASK_B = "eval_return_task_a", "eval_return_task_b"
 FIGURE = "fig5_forgetting"
@@ -148,7 +156,7 @@ def write(runs: list[Run], table: pd.DataFrame, root: Path, out: Path) -> tuple[
     letters = iter("ABCDEFGHIJKLMNOPQRSTUVWXYZ")
     for row, env in zip(axes, envs, strict=True):
         e = curves[curves["env"] == env]
-        palette = colors(list(dict.fromkeys(e["setting"])))
+        palette = colors(list(e["setting"].unique()))
         switches = sorted({s for s in (switch_step(r) for r in selected if r.env == env) if math.isfinite(s)})
         for ax, task in zip(row, "ab", strict=True):
             draw_lines(ax, e[e["task"] == task], palette)
@@ -158,7 +166,7 @@ def write(runs: list[Run], table: pd.DataFrame, root: Path, out: Path) -> tuple[
             ax.set_xlabel("time step (dotted: the switch to task B)")
             ax.set_ylabel("evaluation return")
             ax.grid(alpha=0.3)
-        row[1].legend(fontsize=7)
+        row[1].legend(fontsize=7, loc=legend_loc(e[e["task"] == "b"]))
     fig.suptitle("Forgetting: each task evaluated separately")
     fig.tight_layout()
     return save_figure(fig, out, FIGURE), [TABLE_FILE, CURVES_FILE], markdown(t5)

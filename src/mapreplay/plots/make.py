@@ -121,7 +121,7 @@ def make_report(
     written = ["runs.csv", "summary.csv", "curves.csv"]
 
     figures: list[str] = []
-    groups = set(curves["group"])
+    groups = set(curves["group"].unique())
     if groups & {"a_T", "gwr", "fifo", "reservoir", "authors"} or groups == {BASELINE}:
         fig = curve_figure(curves, {BASELINE, "a_T", "gwr", "fifo", "reservoir", "authors"},
                             "Activation threshold trials (h_T = 1) and baseline")  # fmt: skip

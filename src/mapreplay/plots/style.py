@@ -4,8 +4,6 @@ the colours, and saving a figure in each format."""
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -45,18 +43,15 @@ def sorted_table(df: pd.DataFrame, extra: Sequence[str] = ()) -> pd.DataFrame:
     is computed once per setting, not per row (a curve of 600k steps)."""
     if df.empty:
         return df
-    names = ("env", "group", "value", "setting")
-    cells = [tuple("nan" if c == "value" and v != v else v for c, v in zip(names, row, strict=True))
-             for row in zip(*(df[c] for c in names), strict=True)]  # fmt: skip
-    distinct = list(dict.fromkeys(cells))
-
-    def key(cell: tuple[Any, ...]) -> tuple[Any, ...]:
-        env, group, value, label = cell
-        return (env_key(env), setting_key(group, math.nan if value == "nan" else value, label))
-
-    rank = {cell: i for i, cell in enumerate(sorted(distinct, key=key))}
-    keys = [df[c].to_numpy() for c in reversed(extra)] + [np.array([rank[c] for c in cells])]
-    return df.iloc[np.lexsort(keys)].reset_index(drop=True)  # (lexsort is stable: ties keep order)
+    names = ["env", "group", "value", "setting"]
+    codes = df.groupby(names, sort=False, dropna=False).ngroup().to_numpy()  # a setting's rows share one
+    first = df.iloc[np.unique(codes, return_index=True)[1]]  # each setting's first row, in code order
+    keys = [(env_key(e), setting_key(g, float(v), lab))
+            for e, g, v, lab in zip(*(first[c].tolist() for c in names), strict=True)]  # fmt: skip
+    rank = np.empty(len(keys), np.int64)
+    rank[sorted(range(len(keys)), key=keys.__getitem__)] = np.arange(len(keys))
+    order = [df[c].to_numpy() for c in reversed(extra)] + [rank[codes]]
+    return df.iloc[np.lexsort(order)].reset_index(drop=True)  # (lexsort is stable: ties keep order)
 
 
 def colors(labels: list[str]) -> dict[str, Any]:
@@ -86,28 +81,17 @@ def save_figure(fig: Any, out: Path, stem: str) -> list[str]:
 def savefig_atomic(fig: Any, path: Path, fmt: str, dpi: float | None = None) -> None:
     """``fig.savefig`` through a temporary file in ``path``'s folder and a rename: a failure (a
     full disk, a read-only folder) leaves ``path`` as it was, and its ``OSError`` names it."""
-    from mapreplay.common.files import naming_target, new_file_mode
+    from mapreplay.common.files import atomic_open
 
-    tmp = None
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-        with os.fdopen(fd, "wb") as fh:
-            if hasattr(os, "fchmod"):  # mkstemp's 0o600 otherwise
-                os.fchmod(fh.fileno(), new_file_mode())
-            fig.savefig(fh, dpi=dpi, format=fmt)
-        os.replace(tmp, path)
-        tmp = None
-    except OSError as exc:
-        raise naming_target(exc, path) from exc
-    finally:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_open(path, "wb") as fh:
+        fig.savefig(fh, dpi=dpi, format=fmt)
 
 
 def write_csv(df: pd.DataFrame, path: Path) -> None:
     """``df`` as CSV at ``path``, atomically, its text cells safe to open in a spreadsheet
     (:func:`~mapreplay.plots.archive.spreadsheet_safe`)."""
+    from mapreplay.common.files import atomic_open
     from mapreplay.plots.archive import spreadsheet_safe
-    from mapreplay.training.rundir import write_atomic
 
-    write_atomic(path, spreadsheet_safe(df).to_csv(index=False, lineterminator="\n"))
+    with atomic_open(path, "w", newline="", encoding="utf-8") as fh:
+        spreadsheet_safe(df).to_csv(fh, index=False, lineterminator="\n")

@@ -21,7 +21,7 @@ from mapreplay.plots.archive import (  # noqa: F401  (re-exported: mapreplay.plo
     RUNS_COLUMNS,
     archived_tables,
 )
-from mapreplay.plots.curves import columns_of
+from mapreplay.plots.curves import columns_of, mean_std_by
 from mapreplay.plots.style import sorted_table
 
 # "the last 20k steps" of a run (docs/REPRODUCTION.md, docs/EQUAL_SIZE.md): :func:`last_steps_mean`
@@ -153,29 +153,27 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
 
 def curves_table(runs: list[Run], table: pd.DataFrame, root: Path) -> pd.DataFrame:
     """Mean and std over seeds of return and memory size, per environment, setting and time step
-    (``n``: how many runs reached that time step)."""
+    (``n``: how many runs reached that time step). Computed with numpy per setting (a run of
+    600k evaluations is one array per column, not 600k rows of text)."""
     label_of = {p: s for p, s in zip(table["path"], table["setting"], strict=True)}
-    frames = []
+    settings: dict[tuple[str, str], list[Run]] = defaultdict(list)
     for r in runs:
-        if not r.rows:
-            continue
-        m = pd.DataFrame(columns_of(r, ("timestep", "eval_return_mean", "memory_size")))
-        rel = str(r.path.relative_to(root)) if r.path != root else "."
-        m = m.assign(env=r.env, setting=label_of[rel], group=r.setting.group, value=r.setting.value)
-        frames.append(m)
+        if r.rows:
+            rel = str(r.path.relative_to(root)) if r.path != root else "."
+            settings[(r.env, label_of[rel])].append(r)
+    frames = []
+    for (env, label), group in settings.items():
+        cols = [columns_of(r, ("timestep", "eval_return_mean", "memory_size")) for r in group]
+        t = np.concatenate([np.asarray(c["timestep"], float) for c in cols])
+        steps, where, n = np.unique(t, return_inverse=True, return_counts=True)
+        out: dict[str, Any] = {"timestep": steps, "n": n}
+        for name, col in (("return", "eval_return_mean"), ("memory", "memory_size")):
+            x = np.concatenate([np.asarray(c[col], float) for c in cols])
+            mean, std = mean_std_by(where, x, len(steps))
+            out[f"{name}_mean"], out[f"{name}_std"] = mean, std
+        first = group[0].setting
+        frames.append(pd.DataFrame({"env": env, "setting": label, "group": first.group, "value": first.value,
+                                    **out}))  # fmt: skip
     if not frames:
         return pd.DataFrame(columns=CURVES_COLUMNS)
-    all_rows = pd.concat(frames, ignore_index=True)
-    g = all_rows.groupby(["env", "setting", "timestep"], sort=False)
-    df = g.agg(
-        group=("group", "first"),
-        value=("value", "first"),
-        n=("eval_return_mean", "size"),
-        return_mean=("eval_return_mean", "mean"),
-        memory_mean=("memory_size", "mean"),
-    )
-    # population stds (numpy.std's), computed by pandas at once rather than a call a group
-    df["return_std"] = g["eval_return_mean"].std(ddof=0)
-    df["memory_std"] = g["memory_size"].std(ddof=0)
-    df = df.reset_index()
-    return sorted_table(df[CURVES_COLUMNS], extra=["timestep"])
+    return sorted_table(pd.concat(frames, ignore_index=True)[CURVES_COLUMNS], extra=["timestep"])

@@ -24,7 +24,7 @@ from mapreplay.training.rundir import (
     read_metrics,
 )
 
-CHUNK_CHARS = 1 << 23  # metrics.csv is parsed 8 MB of text at a time (all columns; those kept kept)
+CHUNK_CHARS = 1 << 21  # metrics.csv is parsed 2 MB of text at a time (every column; only some kept)
 
 
 class Metrics(Sequence[dict[str, float]]):
@@ -82,21 +82,36 @@ def read_metrics_table(run_dir: str | os.PathLike[str], keep: Iterable[str] | No
     if not whole or not head.endswith("\n") or any(c not in header for c in METRIC_COLUMNS) or '"' in head:
         return Metrics.from_rows(read_metrics(run_dir), keep)
     wanted = [i for i, c in enumerate(header) if keep is None or c in set(keep)]
-    parts: list[np.ndarray] = []
+    rows = _whole_rows(path, len(header))
+    if rows is None:
+        return Metrics.from_rows(read_metrics(run_dir), keep)  # its line and count of values
+    data, at = np.empty((len(wanted), rows)), 0
     try:
         with open(path, encoding="utf-8") as fh, warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data": blank lines
             fh.readline()
             while lines := fh.readlines(CHUNK_CHARS):  # every column parsed, a chunk at a time
                 block = np.loadtxt(lines, delimiter=",", ndmin=2, dtype=np.float64, comments=None)
-                if block.size and block.shape[1] != len(header):
-                    raise ValueError("a row of another length")
                 if block.size:
-                    parts.append(block[:, wanted].T.copy())  # only the columns kept
+                    data[:, at : at + len(block)] = block[:, wanted].T  # only the columns kept
+                    at += len(block)
     except (ValueError, UnicodeDecodeError):
         return Metrics.from_rows(read_metrics(run_dir), keep)  # its line and value (or a row loadtxt refused)
-    data = np.concatenate(parts, axis=1) if parts else np.zeros((len(wanted), 0))
-    return Metrics({header[i]: data[k] for k, i in enumerate(wanted)}, data.shape[1])
+    return Metrics({header[i]: data[k] for k, i in enumerate(wanted)}, rows)
+
+
+def _whole_rows(path: Path, columns: int) -> int | None:
+    """The rows after the header (blank lines aside) when every one has ``columns`` values,
+    else None; one pass over the bytes, before anything is parsed."""
+    commas, rows = columns - 1, 0
+    with open(path, "rb") as fh:
+        fh.readline()
+        for line in fh:
+            if line.count(b",") == commas:
+                rows += 1
+            elif line.strip():
+                return None
+    return rows
 
 
 def held_memory_bytes(memory: str | os.PathLike[str]) -> tuple[int, int] | None:
