@@ -156,7 +156,7 @@ class Inspect:
     def run(self, given: Mapping[str, str], rest: Sequence[str]) -> int:
         from mapreplay.memory.base import MemoryFileError
         from mapreplay.memory.report import describe, memory_file
-        from mapreplay.training.rundir import held_memory_bytes
+        from mapreplay.training.metrics import held_memory_bytes
 
         try:
             file = memory_file(self.path)
