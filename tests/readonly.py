@@ -10,6 +10,21 @@ from collections.abc import Iterator
 from pathlib import Path
 
 
+def lock(folder: Path) -> None:
+    """Make ``folder`` unwritable (until :func:`unlock`)."""
+    if os.geteuid() == 0:
+        subprocess.run(["chattr", "+i", str(folder)], check=True)
+    else:
+        folder.chmod(0o555)
+
+
+def unlock(folder: Path) -> None:
+    if os.geteuid() == 0:
+        subprocess.run(["chattr", "-i", str(folder)], check=True)
+    else:
+        folder.chmod(0o755)
+
+
 @contextlib.contextmanager
 def read_only(folder: Path) -> Iterator[Path]:
     """``folder`` made unwritable for the block (checked: a file cannot be made in it)."""

@@ -76,8 +76,8 @@ def test_every_import_goes_down_and_cli_alone_imports_every_layer():
 
 def test_no_circles():
     mods = modules()
-    graph = {m: {t for target, names, _ in imports(p) for t in resolve(target, names, mods) if t in mods and t != m}
-             for m, p in mods.items()}  # fmt: skip
+    graph = {m: {t for target, names, _ in imports(p) for t in resolve(target, names, mods)
+                 if t in mods and t != m} for m, p in mods.items()}  # fmt: skip
     # packages import their own __init__ implicitly; an __init__ importing its modules is not a circle
     for m in graph:
         graph[m] = {t for t in graph[m] if not m.startswith(t + ".")}
@@ -110,7 +110,7 @@ def test_files_and_packages_stay_small():
     long = {m: n for m, p in mods.items() if (n := len(p.read_text().splitlines())) > MAX_LINES}
     assert long == {}
     per_package = defaultdict(int)
-    for m, p in mods.items():
+    for p in mods.values():
         if p.name != "__init__.py":
             per_package[str(p.parent.relative_to(SRC))] += 1
     assert {k: v for k, v in per_package.items() if v > MAX_MODULES} == {}

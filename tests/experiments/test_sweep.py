@@ -125,7 +125,8 @@ activation_threshold = 0.9
         (
             "",
             'habituation_threshold = "high"',
-            "settings[1] (aT0.9): habituation_threshold must be a real number (an int or a float); got 'high'",
+            "settings[1] (aT0.9): habituation_threshold must be a real number (an int or a float); got "
+            "'high'",
         ),
         (
             'max_timesteps = "600"',

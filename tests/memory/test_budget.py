@@ -100,8 +100,10 @@ def test_bad_budgets_are_refused_in_one_line(text, message):
 
 @pytest.mark.parametrize("cls", [FIFOReplay, ReservoirReplay, CoverageReplay])
 def test_a_budget_too_small_for_one_row_and_both_sizes_are_refused(cls):
-    with pytest.raises(ValueError, match=r"capacity_bytes 39 holds no row: a \w+ \(state_dim 3, action_dim 2, "
-                                         r"float32\) of one row takes [\d,]+ bytes"):  # fmt: skip
+    message = (
+        r"capacity_bytes 39 holds no row: a \w+ \(state_dim 3, action_dim 2, float32\) of one row takes "
+    )
+    with pytest.raises(ValueError, match=message + r"[\d,]+ bytes"):
         cls(3, 2, capacity_bytes=39)
     with pytest.raises(ValueError, match="give capacity or capacity_bytes, not both; got capacity=10 and "
                                          "capacity_bytes='1MB'"):  # fmt: skip
@@ -109,8 +111,8 @@ def test_a_budget_too_small_for_one_row_and_both_sizes_are_refused(cls):
 
 
 def test_a_budget_survives_save_and_load(tmp_path):
-    for mem in (FIFOReplay(3, 2, capacity_bytes="2kB", storage_dtype="float16"),
-                ReservoirReplay(3, 2, capacity_bytes=2000), CoverageReplay(3, 2, capacity_bytes="30kB")):  # fmt: skip
+    for mem in (FIFOReplay(3, 2, capacity_bytes="2kB", storage_dtype="float16"), ReservoirReplay(3, 2,
+                capacity_bytes=2000), CoverageReplay(3, 2, capacity_bytes="30kB")):  # fmt: skip
         mem.add(np.ones(3), np.ones(2), np.ones(3), 1.0, False)
         mem.save(tmp_path / "m.npz")
         back = type(mem).load(tmp_path / "m.npz")

@@ -68,17 +68,17 @@ def test_the_node_limit_holds_and_each_new_region_gets_a_node():
 
 def test_sampling_by_node_gives_each_node_with_rows_an_equal_share():
     mem = CoverageReplay(1, 1, capacity=40, max_nodes=2, habituation_threshold=1.0, seed=0, sampling="node")
-    for t in range(30):
+    for _ in range(30):
         mem.add([0.0], [0.0], [0.0], 0.0, False)  # node A: 30 rows
-    for t in range(3):
+    for _ in range(3):
         mem.add([100.0], [0.0], [100.0], 1.0, False)  # node B: 3 rows
     b = mem.sample(20_000)
     share_b = float((b.rewards == 1.0).mean())
     assert abs(share_b - 0.5) < 0.02  # by row it would be 3/33
     row = CoverageReplay(1, 1, capacity=40, max_nodes=2, habituation_threshold=1.0, seed=0)
-    for t in range(30):
+    for _ in range(30):
         row.add([0.0], [0.0], [0.0], 0.0, False)
-    for t in range(3):
+    for _ in range(3):
         row.add([100.0], [0.0], [100.0], 1.0, False)
     assert abs(float((row.sample(20_000).rewards == 1.0).mean()) - 3 / 33) < 0.01
 

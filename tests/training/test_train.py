@@ -473,7 +473,7 @@ def test_a_lost_state_json_points_at_a_temporary_copy_when_it_is_all_there_is(in
             '{"status": "running", "checkpoint": "../elsewhere"}',
             "checkpoint must be null or a folder name checkpoint-NNNNNNNNN; got '../elsewhere'",
         ),
-        ('{"checkpoint": null}', "status must be one of running, interrupted, finished; got None"),
+        ('{"checkpoint": null}', "status must be one of running, interrupted, finished, failed; got None"),
         ('{"status": "runn', "Unterminated string starting at: line 1 column 12 (char 11)"),
     ],
 )

@@ -44,7 +44,8 @@ class Sweep:
     ray_temp_dir: Annotated[
         Path | None,
         tyro.conf.arg(
-            help=f"Ray's temp dir (at most {MAX_RAY_TEMP_LEN} characters; default $TMPDIR/mr-<hash>, or /tmp/mr-<hash> where that is too long)."
+            help=f"Ray's temp dir (at most {MAX_RAY_TEMP_LEN} characters; default $TMPDIR/mr-<hash>, "
+            "or /tmp/mr-<hash> where that is too long)."
         ),
     ] = None
     quiet: Flag = False
@@ -64,6 +65,8 @@ class Sweep:
     def _sweep(self) -> int:
         from mapreplay.experiments import sweep as sw
 
+        if self.num_cpus is not None and self.num_cpus < 1:  # -1 left every trial waiting, forever
+            raise UsageError(f"--num-cpus must be a positive integer (trials at a time); got {self.num_cpus}")
         if self.address and self.num_cpus:
             raise UsageError("--num-cpus is for a local Ray; a cluster has the CPUs it has")
         if self.address and self.local:

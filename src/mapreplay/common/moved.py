@@ -33,7 +33,8 @@ MOVED = {
     "mapreplay.plot_curves": "mapreplay.plots.curves",
     "mapreplay.show": "mapreplay.plots.show",
     **{f"mapreplay.memory.{m}": f"mapreplay.memory.map.{m}" for m in (
-        "search", "adapt", "neighbours", "edges", "nodes", "chains", "samplers", "params", "variant", "gwr_file")},
+        "search", "adapt", "neighbours", "edges", "nodes", "chains", "samplers", "params", "variant",
+        "gwr_file")},
     "mapreplay.memory.projection": "mapreplay.memory.map.search.projection",
     "mapreplay.memory.distance": "mapreplay.memory.map.search.distance",
 }  # fmt: skip

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 TASKS = ("a", "b")
 
 
@@ -25,8 +27,10 @@ class TaskSwitching:
     steps: int
 
     def _init_tasks(self, switch_at: Any, task: Any) -> None:
-        if isinstance(switch_at, bool) or not isinstance(switch_at, int) or switch_at < 0:
+        integer = isinstance(switch_at, (int, np.integer)) and not isinstance(switch_at, (bool, np.bool_))
+        if not integer or switch_at < 0:  # (a numpy integer is an integer: np.int64(5))
             raise ValueError(f"switch_at must be a non-negative integer (steps of task A); got {switch_at!r}")
+        switch_at = int(switch_at)
         if task is not None and task not in TASKS:
             raise ValueError(f"task must be 'a', 'b' or None (switch after switch_at steps); got {task!r}")
         self.switch_at, self.fixed_task = switch_at, task

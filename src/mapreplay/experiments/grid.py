@@ -26,6 +26,7 @@ _NAME = re.compile(r"^[A-Za-z0-9._-]+$")
 
 # the memories a matched capacity may size: by node count (False) or by bytes (True)
 MATCHED_MEMORIES = {False: ("fifo",), True: ("fifo", "reservoir")}
+MAX_CAPACITY = 2**62  # a row memory's capacity is below it (row numbers are saved as int64)
 
 
 class SweepError(ValueError):
@@ -116,10 +117,10 @@ def _given_capacities(s: dict[str, Any], seeds: list[int], where: str) -> dict[i
     if (
         not isinstance(value, list)
         or len(value) != len(seeds)
-        or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 1 for c in value)
+        or not all(isinstance(c, int) and not isinstance(c, bool) and 1 <= c < MAX_CAPACITY for c in value)
     ):
         raise SweepError(f"{where}: capacity_per_seed must list one positive integer for each of the "
-                         f"seeds {seeds}; got {value!r}")  # fmt: skip
+                         f"seeds {seeds}, each below 2**62; got {value!r}")  # fmt: skip
     return dict(zip(seeds, value, strict=True))
 
 
@@ -275,7 +276,59 @@ def build_sweep(
                 raise SweepError(f"{where}: {t.setting}: matches {t.match.setting!r}, not a setting")
             if target[0].match is not None:
                 raise SweepError(f"{where}: {t.setting}: matches another matched setting")
+            _check_sources(t, target, where)
+    _check_labels(trials, where)
     return Sweep(name, results, trials, source, names)
+
+
+def _check_sources(t: Trial, target: list[Trial], where: str) -> None:
+    """A matched trial needs a run of its source setting in its environment (and of its seed,
+    matched per seed): one that can never come would leave it waiting in every sweep."""
+    assert t.match is not None
+    capacity = f"{MATCH_BYTES_PREFIX if t.match.bytes else MATCH_PREFIX}{t.match.setting}"
+    if t.match.per_seed and not t.match.bytes:
+        capacity += f":{PER_SEED}"
+    same_env = [u for u in target if u.env == t.env]
+    if not same_env:
+        envs = ", ".join(sorted({u.env for u in target}))
+        raise SweepError(f"{where}: {t.setting}: capacity = {capacity!r} matches {t.match.setting}, "
+                         f"which runs no {t.env} (only {envs}): give them the same env")  # fmt: skip
+    if t.match.per_seed and not any(u.seed == t.seed for u in same_env):
+        seeds = sorted(u.seed for u in same_env)
+        raise SweepError(f"{where}: {t.setting}: capacity = {capacity!r} matches {t.match.setting} seed by "
+                         f"seed, and it has no seed {t.seed} of {t.env} (its seeds: {seeds})")  # fmt: skip
+
+
+def display_label(t: Trial, trials: list[Trial]) -> str | None:
+    """The label ``plot`` gives a matched or given-capacity trial (``FIFO ≡ a_T = 0.92``, as
+    :func:`~mapreplay.experiments.results.setting_of` makes it from its sweep.json), or None
+    for a plain one."""
+    from mapreplay.experiments.results import setting_of
+
+    memory = "FIFO" if t.config["memory"] == "fifo" else str(t.config["memory"])
+    if t.given_label is not None:
+        return f"{memory} ≡ {t.given_label}"
+    if t.match is None:
+        return None
+    src = next(u for u in trials if u.setting == t.match.setting and u.env == t.env)
+    label = setting_of(src.config).label
+    return f"{memory} ≡ {'bytes of ' if t.match.bytes else ''}{label}"
+
+
+def _check_labels(trials: list[Trial], where: str) -> None:
+    """A capacity_label that ``plot`` would show as another setting's label (another
+    capacity_label, or a ``match:`` setting's) would be averaged with it into one row: refused.
+    (Two ``match:`` settings of one source are told apart by plot, by their sweep setting.)"""
+    seen: dict[tuple[str, str], Trial] = {}
+    for t in trials:
+        label = display_label(t, trials)
+        if label is None:
+            continue
+        other = seen.setdefault((t.env, label), t)
+        given = t.given_label is not None or other.given_label is not None
+        if other.setting != t.setting and given:
+            raise SweepError(f"{where}: settings {other.setting!r} and {t.setting!r} would both be plotted "
+                             f"as {label!r} ({t.env}); give each its own {CAPACITY_LABEL}")  # fmt: skip
 
 
 def _check_config(cfg: dict[str, Any], where: str) -> None:

@@ -49,9 +49,12 @@ def is_complete(run_dir: str | os.PathLike[str], max_timesteps: int | None = Non
     finished = is_finished(run_dir)  # damaged or half-written: not finished
     if finished is not None:
         return finished
-    if max_timesteps is None:
-        max_timesteps = int(run_config(read_json(run_dir / CONFIG_FILE))["max_timesteps"])
-    last = last_timestep(run_dir)
+    try:  # a folder not written by train: its config.json and metrics.csv say (damaged: not finished)
+        if max_timesteps is None:
+            max_timesteps = int(run_config(read_json(run_dir / CONFIG_FILE))["max_timesteps"])
+        last = last_timestep(run_dir)
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
     return last is not None and last >= max_timesteps
 
 

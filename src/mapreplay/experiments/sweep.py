@@ -44,10 +44,11 @@ down, for runs that are no longer on disk; ``plot`` labels it ``FIFO ≡ a_T = 0
 one. The setting runs in the first phase.
 
 Ray: one CPU and one torch thread per trial. Locally ``ray.init(num_cpus=N)`` starts a Ray of its
-own, with a short temp dir of its own (``$TMPDIR/mr-<hash>``, or ``/tmp/mr-<hash>`` where that path is too long: Ray's sockets live there and their
-paths may not exceed 107 characters), so a sweep never joins or disturbs another Ray on the
-machine. ``--address auto`` (or ``ray://…``, ``host:port``) runs on an existing cluster; then
-``--storage`` must be a folder every node sees (NFS). ``--local`` runs without Ray.
+own, with a short temp dir of its own (``$TMPDIR/mr-<hash>``, or ``/tmp/mr-<hash>`` where that
+path is too long: Ray's sockets live there and their paths may not exceed 107 characters), so a
+sweep never joins or disturbs another Ray on the machine. ``--address auto`` (or ``ray://…``,
+``host:port``) runs on an existing cluster; then ``--storage`` must be a folder every node sees
+(NFS). ``--local`` runs without Ray.
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ from mapreplay.training.rundir import (
     CONFIG_FILE,
     changes_results,
     last_timestep,
-    read_json,
+    read_json_file,
     run_config,
     state_of,
 )
@@ -98,19 +99,28 @@ __all__ = [
 # state of the trials
 
 
-def final_memory_size(run_dir: Path) -> int:
+def final_memory(run_dir: Path, column: str = "memory_size") -> int:
+    """The last ``memory_size`` (or ``memory_bytes``) a finished source run logged;
+    :class:`SweepError` naming the file when it cannot be read or holds no row."""
+    what = "size" if column == "memory_size" else "bytes"
     try:
-        rows = load_run(run_dir).rows
+        rows = load_run(run_dir, keep=("timestep", column)).rows
     except ValueError as exc:  # RunFolderError: a damaged config.json or metrics.csv
-        raise SweepError(f"cannot read the final memory size of {run_dir}: {exc}") from exc
+        raise SweepError(f"cannot read the final memory {what} of {run_dir}: {exc}") from exc
     if not rows:
-        raise SweepError(f"{run_dir / 'metrics.csv'}: no rows, so no final memory size to match")
-    return int(rows[-1]["memory_size"])
+        raise SweepError(f"{run_dir / 'metrics.csv'}: no rows, so no final memory {what} to match")
+    value = rows[-1][column]
+    if not (value == value and 0 <= value < 2**62):
+        raise SweepError(f"{run_dir / 'metrics.csv'}: its last {column} is {value}, not a memory {what}")
+    return int(value)
+
+
+def final_memory_size(run_dir: Path) -> int:
+    return final_memory(run_dir, "memory_size")
 
 
 def final_memory_bytes(run_dir: Path) -> int:
-    rows = load_run(run_dir).rows
-    return int(rows[-1]["memory_bytes"])
+    return final_memory(run_dir, "memory_bytes")
 
 
 def bytes_capacity(memory: str, env: str, nbytes: int) -> int:
@@ -190,8 +200,11 @@ def trial_meta(sweep: Sweep, t: Trial) -> dict[str, Any]:
 def check_same_config(t: Trial) -> None:
     """A finished run in the trial's folder must have been run with the trial's settings: a
     changed sweep file (or two sweeps sharing ``results`` but not their meaning) is an error, not
-    a silent reuse."""
-    saved = run_config(read_json(t.run_dir / CONFIG_FILE))
+    a silent reuse; a ``config.json`` that cannot be read is one too (naming it)."""
+    try:
+        saved = run_config(read_json_file(t.run_dir / CONFIG_FILE))
+    except ValueError as exc:  # RunFolderError: damaged JSON, not an object
+        raise SweepError(f"{t.id} is finished, but {exc}; repair or remove {t.run_dir}") from exc
     diff = [  # what changes results (mapreplay.training.rundir.changes_results); a matched capacity aside
         k
         for k, v in t.config.items()
@@ -234,7 +247,11 @@ def _resume_note(run_dir: Path) -> str:
     ckpt = state_of(run_dir).get("checkpoint")
     if ckpt:
         return f"continues from {ckpt}"
-    return f"starts again: no checkpoint (had logged step {last_timestep(run_dir)})"
+    try:
+        logged = last_timestep(run_dir)
+    except ValueError as exc:  # RunFolderError: a metrics.csv train will rewrite
+        return f"starts again: no checkpoint ({exc})"
+    return f"starts again: no checkpoint (had logged step {logged})"
 
 
 def run_sweep(

@@ -34,7 +34,8 @@ def parse_bytes(value: Any, name: str = "capacity_bytes") -> int:
         number, unit = m.group(1), m.group(2) or "B"
         if unit not in UNITS:
             raise ValueError(f"{name} has the unknown unit {unit!r} in {value!r}; the units are "
-                             f"{', '.join(UNITS)} (kB, MB, GB: powers of 1000; KiB, MiB, GiB: of 1024)")  # fmt: skip
+                             f"{', '.join(UNITS)} (kB, MB, GB: powers of 1000; KiB, MiB, GiB: "
+                             "of 1024)")  # fmt: skip
         try:
             exact = Decimal(number) * UNITS[unit]
         except InvalidOperation as exc:  # (the pattern admits only decimal numbers)

@@ -17,5 +17,5 @@ from mapreplay.plots.tables import (
     summary_table,
 )
 
-__all__ = ["ARCHIVE_PREFIX", "CURVES_COLUMNS", "LAST_STEPS", "RUNS_COLUMNS", "archived_tables", "curves_table",
-           "last_steps_mean", "make_report", "runs_table", "summary_table"]  # fmt: skip
+__all__ = ["ARCHIVE_PREFIX", "CURVES_COLUMNS", "LAST_STEPS", "RUNS_COLUMNS", "archived_tables",
+           "curves_table", "last_steps_mean", "make_report", "runs_table", "summary_table"]  # fmt: skip

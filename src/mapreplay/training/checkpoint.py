@@ -27,7 +27,7 @@ import numpy as np
 
 from mapreplay.envs.switching import restore_steps
 from mapreplay.memory.base import rng_from_json, rng_state_json
-from mapreplay.training import rundir
+from mapreplay.training import failures, rundir
 from mapreplay.training.rundir import (
     CONFIG_FILE,
     STATE_FILE,
@@ -127,29 +127,42 @@ def save(run: TrainingRun, status: str = "running") -> None:
     """Write a complete checkpoint folder, then point ``state.json`` at it (the atomic
     step), then delete the previous one: a crash at any moment leaves one good checkpoint,
     and the one ``state.json`` names is never deleted before another has taken its place."""
-    import torch
-
     name = f"checkpoint-{run.t:09d}"
     final = run.run_dir / name
     if name == run.checkpoint_name and final.is_dir():
         # this step is saved already (a SIGTERM at a checkpoint step): only the status changes
         write_state(run, status, name)
         return
-    tmp = run.run_dir / f".{name}.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    torch.save(
-        {"agent": run.agent.state_dict(), "torch_rng": torch.get_rng_state()},
-        tmp / "agent.pt",
-    )
-    run.memory.save(tmp / "memory.npz")
+    tmp, old = run.run_dir / f".{name}.tmp", run.checkpoint_name
+    with failures.writing(run, f"the checkpoint of step {run.t:,}", cleanup=tmp) as file:  # a full disk
+        shutil.rmtree(tmp, ignore_errors=True)
+        file(tmp).mkdir()
+        _write_files(run, tmp, file)
+        if final.exists():  # a leftover of a crash after its rename: state.json never named it
+            shutil.rmtree(final)
+        os.replace(tmp, final)  # the whole folder at once
+        rundir.sync_dir(run.run_dir)
+        file(run.run_dir / STATE_FILE)
+        write_state(run, status, name)  # (fails: the previous checkpoint stays the run's)
+    if old and old != name:
+        shutil.rmtree(run.run_dir / old, ignore_errors=True)
+
+
+def _write_files(run: TrainingRun, tmp: Path, file: Any) -> None:
+    """The checkpoint's files, into ``tmp``: ``file(path)`` names each before it is written."""
+    import torch
+
+    agent = {"agent": run.agent.state_dict(), "torch_rng": torch.get_rng_state()}
+    torch.save(agent, file(tmp / "agent.pt"))
+    run.memory.save(file(tmp / "memory.npz"))
     np.savez(
-        tmp / "episode.npz",
+        file(tmp / "episode.npz"),
         state=np.asarray(run.state),
         actions=np.asarray(run.episode_actions, run.act_dtype).reshape(-1, run.action_dim),
     )
     np_global = np.random.get_state(legacy=False)  # noqa: NPY002
     loop = {
+        "config": run.cfg.to_dict(),  # what it was written under: a resume must run the same
         "timestep": run.t,
         "episode_num": run.episode_num,
         "episode_timesteps": run.episode_timesteps,
@@ -163,18 +176,10 @@ def save(run: TrainingRun, status: str = "running") -> None:
         "wall_s": run.wall(),
         "last_eval": run.last_eval,
     }
-    (tmp / "loop.json").write_text(json.dumps(loop, default=_json_default))  # the last file
+    file(tmp / "loop.json").write_text(json.dumps(loop, default=_json_default))  # the last file
     for f in tmp.iterdir():
-        with open(f, "rb") as fh:
+        with open(file(f), "rb") as fh:
             os.fsync(fh.fileno())
-    if final.exists():  # a leftover of a crash after its rename: state.json never named it
-        shutil.rmtree(final)
-    os.replace(tmp, final)  # the whole folder at once
-    rundir.sync_dir(run.run_dir)
-    old = run.checkpoint_name
-    write_state(run, status, name)
-    if old and old != name:
-        shutil.rmtree(run.run_dir / old, ignore_errors=True)
 
 
 def load(run: TrainingRun, name: str) -> None:
@@ -224,6 +229,11 @@ def load(run: TrainingRun, name: str) -> None:
             f"{str(run.run_dir / CONFIG_FILE)!r}; the run cannot end there (nothing was changed): "
             f"set max_timesteps to {step} or more"
         )
+    changed = rundir.settings_diff(loop.get("config"), run.cfg.to_dict())  # (recorded since 0.2)
+    if changed:
+        raise ValueError(f"{str(run.run_dir / CONFIG_FILE)!r} differs from the settings {name} was written "
+                         f"under ({changed}); the run cannot continue with them (nothing was changed): "
+                         "restore them, or start a new run")  # fmt: skip
     try:
         saved = torch.load(path / "agent.pt", weights_only=True)
         run.agent.load_state_dict(saved["agent"])

@@ -35,7 +35,8 @@ class TrainConfig:
     env: str = "InvertedPendulum-v5"
     """Gymnasium environment id (Box observations and actions)."""
     memory: Literal["gwr", "fifo", "reservoir", "coverage"] = "gwr"
-    """Replay memory: gwr (the map, GWR-R), fifo (baseline), reservoir (uniform) or coverage (rows kept by a map)."""
+    """Replay memory: gwr (the map, GWR-R), fifo (baseline), reservoir (uniform) or coverage (rows kept
+    by a map)."""
     seed: int = 0
     """Seeds torch, numpy, the environment, its action space and the memory."""
     max_timesteps: int = 100_000
@@ -77,9 +78,11 @@ class TrainConfig:
     capacity: int = DEFAULT_CAPACITY
     """Capacity in transitions of the fifo, reservoir and coverage memories (not gwr)."""
     capacity_bytes: int | str | None = None
-    """A byte budget instead (3.5MB, 512KiB: kB/MB/GB powers of 1000, KiB/MiB/GiB of 1024): the largest capacity that fits."""
+    """A byte budget instead (3.5MB, 512KiB: kB/MB/GB powers of 1000, KiB/MiB/GiB of 1024): the largest
+    capacity that fits."""
     storage_dtype: Literal["float32", "float16"] = "float32"
-    """States, next states and actions of fifo, reservoir and coverage rows: float32 or float16 (half the bytes)."""
+    """States, next states and actions of fifo, reservoir and coverage rows: float32 or float16 (half
+    the bytes)."""
     coverage_sampling: Literal["row", "node"] = "row"
     """coverage: sample rows uniformly (row), or a node uniformly and then one of its rows (node)."""
     coverage_max_nodes: int | None = None
@@ -135,7 +138,9 @@ class TrainConfig:
 
     def validate(self, check_env: bool = True) -> TrainConfig:
         """Raise ``ValueError`` with a one-line message for the first bad setting; with
-        ``check_env`` also make the environment once to check its spaces. Returns ``self``."""
+        ``check_env`` also make the environment once to check its spaces. Returns ``self``.
+        numpy integers and floats are taken as Python's (so that config.json records them)."""
+        _plain_numbers(self)
         _positive_int("max_timesteps", self.max_timesteps)
         _nonneg_int("start_timesteps", self.start_timesteps)
         _positive_int("eval_freq", self.eval_freq)
@@ -144,6 +149,8 @@ class TrainConfig:
         _nonneg_int("checkpoint_every", self.checkpoint_every)
         _positive_int("torch_threads", self.torch_threads)
         _positive_int("capacity", self.capacity)
+        if self.capacity >= 2**62:  # bounded where it is read, whichever memory (row numbers: int64)
+            raise ValueError(f"capacity must be below 2**62; got {self.capacity!r}")
         _check_row_memory(self)
         _check_switch_at(self.env, self.switch_at)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -229,6 +236,18 @@ def default_sampling(variant: Any) -> str | None:
     return SAMPLING.get(variant) if isinstance(variant, str) else None
 
 
+def _plain_numbers(cfg: TrainConfig) -> None:
+    """numpy integers and floats among the settings as Python's (``switch_at=np.int64(5)``)."""
+    import numpy as np
+
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if isinstance(value, np.integer) and not isinstance(value, np.bool_):
+            setattr(cfg, f.name, int(value))
+        elif isinstance(value, np.floating):
+            setattr(cfg, f.name, float(value))
+
+
 def _positive_int(name: str, value: Any) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ValueError(f"{name} must be a positive integer; got {value!r}")
@@ -257,8 +276,9 @@ def _check_row_memory(cfg: TrainConfig) -> None:
     if cfg.capacity_bytes is not None:
         parse_bytes(cfg.capacity_bytes)
         if cfg.memory not in ROW_MEMORIES:
-            raise ValueError(f"capacity_bytes sizes the {', '.join(ROW_MEMORIES)} memories; memory {cfg.memory!r} "
-                             "grows with its thresholds (for a map of a given size, set activation_threshold)")  # fmt: skip
+            raise ValueError(f"capacity_bytes sizes the {', '.join(ROW_MEMORIES)} memories; memory "
+                             f"{cfg.memory!r} grows with its thresholds (for a map of a given size, set "
+                             "activation_threshold)")  # fmt: skip
         if cfg.capacity != DEFAULT_CAPACITY:
             raise ValueError(f"give capacity or capacity_bytes, not both; got capacity={cfg.capacity!r} and "
                              f"capacity_bytes={cfg.capacity_bytes!r}")  # fmt: skip

@@ -25,10 +25,17 @@ import numpy as np
 from mapreplay.common.threads import limit_threads
 from mapreplay.envs.switching import TASKS, is_task_switching
 from mapreplay.memory import ReplayMemory
-from mapreplay.training import checkpoint, rundir
+from mapreplay.training import checkpoint, failures, rundir
 from mapreplay.training.config import TrainConfig, check_spaces, make_memory
 from mapreplay.training.evaluation import evaluation_row
-from mapreplay.training.plumbing import StopFlag, Timer, library_versions, make_agent, new_run_dir
+from mapreplay.training.plumbing import (
+    StopFlag,
+    Timer,
+    library_versions,
+    make_agent,
+    new_run_dir,
+    remove_if_unused,
+)
 from mapreplay.training.rundir import (
     AGENT_FILE,
     CONFIG_FILE,
@@ -40,7 +47,6 @@ from mapreplay.training.rundir import (
     TASK_COLUMNS,
     TIME_KEYS,
     WALL_CLOCK_COLUMNS,
-    changes_results,
     read_metrics,
 )
 from mapreplay.training.runlock import RunLockedError, run_lock
@@ -65,8 +71,7 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str] | None = None) -> Pa
     cfg.validate(check_env=False)
     if run_dir is not None and (Path(run_dir) / CONFIG_FILE).exists():
         saved = load_config(run_dir)
-        mine, theirs = cfg.to_dict(), saved.to_dict()
-        diff = [k for k in mine if changes_results(k, mine) and mine[k] != theirs.get(k)]
+        diff = rundir.changed_settings(saved.to_dict(), cfg.to_dict())
         if diff:
             raise ValueError(
                 f"{run_dir} was run with other settings ({', '.join(diff)}); "
@@ -75,7 +80,14 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str] | None = None) -> Pa
         saved.progress = cfg.progress
         return _Run(saved, Path(run_dir), resume=True).run()
     cfg.validate(check_env=True)
-    return _Run(cfg, new_run_dir(cfg, run_dir), resume=False).run()
+    existed = run_dir is not None and Path(run_dir).exists()
+    path = new_run_dir(cfg, run_dir)
+    try:
+        return _Run(cfg, path, resume=False).run()
+    except BaseException:
+        if not existed:  # a run refused at its start leaves no folder (its .lock alone)
+            remove_if_unused(path)
+        raise
 
 
 def resume(
@@ -262,7 +274,10 @@ class _Run:
                 # line 9: the memory's done is `terminated`; a time-limit truncation only ends
                 # the episode (docs/algorithm.md, "episode boundaries"; SB3 buffers.py on timeouts)
                 with timer("mem_add_s"):
-                    memory.add(self.state, action, next_state, float(reward), float(terminated))
+                    try:
+                        memory.add(self.state, action, next_state, float(reward), float(terminated))
+                    except ValueError as exc:  # a NaN observation, say: state.json says failed
+                        raise failures.refused_transition(self, t + 1, exc) from None
                 if t >= cfg.start_timesteps:  # lines 10-13: one gradient step per env step
                     with timer("mem_sample_s"):
                         batch = memory.sample(cfg.batch_size)

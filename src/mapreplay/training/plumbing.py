@@ -48,22 +48,47 @@ def make_agent(cfg: TrainConfig, state_dim: int, action_dim: int, low: Any, high
 
 
 def new_run_dir(cfg: TrainConfig, run_dir: str | os.PathLike[str] | None) -> Path:
+    """The folder of a new run: ``run_dir``, or a new one under ``cfg.runs_dir``; ``ValueError``
+    (one line, naming the setting and the folder) when it cannot be made: a ``--runs-dir`` that
+    is a file or cannot be created, a ``--run-name`` naming a file."""
     if run_dir is not None:
         path = Path(run_dir)
-        path.mkdir(parents=True, exist_ok=True)
+        _mkdir(path, "the run folder", parents=True)
         return path
     name = cfg.run_name or f"{env_slug(cfg.env)}__{cfg.memory}__{cfg.seed}__{int(time.time())}"
-    base = Path(cfg.runs_dir)
-    base.mkdir(parents=True, exist_ok=True)
+    base = Path(cfg.runs_dir).expanduser()
+    _mkdir(base, "--runs-dir", parents=True)
     for i in range(1000):  # two runs started in the same second: -1, -2, ...
         path = base / (name if i == 0 else f"{name}-{i}")
         try:
             path.mkdir()
             return path
         except FileExistsError:
+            if not path.is_dir():
+                raise ValueError(f"--run-name {name!r}: {str(path)!r} is a file, not a run folder; "
+                                 "name another") from None  # fmt: skip
             if cfg.run_name is not None and all(p.name == LOCK_FILE for p in path.iterdir()):
                 return path  # an empty folder named on purpose (or one a failed start left)
+        except OSError as exc:
+            raise ValueError(f"cannot create the run folder {str(path)!r} ({exc.strerror or exc})") from None
     raise ValueError(f"cannot create a run folder for {name!r} in {str(base)!r}")
+
+
+def _mkdir(path: Path, what: str, parents: bool = False) -> None:
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{what} {str(path)!r} is a file, not a folder")
+    try:
+        path.mkdir(parents=parents, exist_ok=True)
+    except OSError as exc:  # under a file, read-only, a name too long
+        raise ValueError(f"{what} {str(path)!r} cannot be created ({exc.strerror or exc})") from None
+
+
+def remove_if_unused(path: Path) -> None:
+    """Remove a run folder that holds nothing but its lock (a run refused as it started)."""
+    with contextlib.suppress(OSError):
+        if all(p.name == LOCK_FILE for p in path.iterdir()):
+            (path / LOCK_FILE).unlink(missing_ok=True)
+            path.rmdir()
 
 
 def library_versions() -> dict[str, str]:

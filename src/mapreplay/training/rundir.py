@@ -49,7 +49,7 @@ SWEEP_META_FILE = "sweep.json"
 AGENT_FILE = "agent.pt"
 MEMORY_FILE = "memory.npz"
 SWITCH_MEMORY_FILE = "memory_at_switch.npz"
-STATUSES = ("running", "interrupted", "finished")
+STATUSES = ("running", "interrupted", "finished", "failed")  # failed: mapreplay.training.failures
 
 METRIC_COLUMNS = (
     "timestep",
@@ -119,6 +119,25 @@ def changes_results(key: str, config: Mapping[str, Any]) -> bool:
 def result_settings(config: Mapping[str, Any]) -> dict[str, Any]:
     """The entries of ``config`` that change results (:func:`changes_results`)."""
     return {k: v for k, v in config.items() if changes_results(k, config)}
+
+
+def changed_settings(before: Mapping[str, Any], after: Mapping[str, Any]) -> list[str]:
+    """The settings that change results in either config and differ between them (one missing
+    from a config differs), in ``after``'s order: ``[]`` when a run of one is a run of the other."""
+    a, b = result_settings(before), result_settings(after)
+    return [k for k in dict.fromkeys([*b, *a]) if a.get(k, _MISSING) != b.get(k, _MISSING)]
+
+
+_MISSING = object()
+
+
+def settings_diff(before: Any, after: Mapping[str, Any]) -> str:
+    """:func:`changed_settings` in words (``seed: 0 there, 1 now``); ``""`` when none changed
+    or ``before`` is not a config (a checkpoint written before they recorded theirs)."""
+    if not isinstance(before, dict):
+        return ""
+    keys = changed_settings(before, after)
+    return ", ".join(f"{k}: {before.get(k)!r} there, {after.get(k)!r} now" for k in keys)
 
 
 # ------------------------------------------------------------------------------------------------

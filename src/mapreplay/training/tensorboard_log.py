@@ -15,9 +15,17 @@ INSTALL = "pip install 'mapreplay[tensorboard]'"
 
 
 def require_tensorboard() -> None:
-    """``ValueError`` (one line, saying what to install) unless ``tensorboard`` is installed."""
+    """``ValueError`` (one line, saying what to install) unless ``tensorboard`` is installed and
+    torch's ``SummaryWriter`` imports with it (a tensorboard too old for torch does not): checked
+    before anything is written."""
     if importlib.util.find_spec("tensorboard") is None:
         raise ValueError(f"tensorboard (--tensorboard) needs the tensorboard package: {INSTALL}")
+    try:
+        from torch.utils.tensorboard import SummaryWriter  # noqa: F401
+    except ImportError as exc:
+        why = " ".join(str(exc).split())
+        raise ValueError(f"tensorboard (--tensorboard) is installed but torch cannot use it ({why}): "
+                         f"pip install -U tensorboard, or {INSTALL}") from None  # fmt: skip
 
 
 class TensorBoardLog:
