@@ -49,6 +49,7 @@ from mapreplay.integrations.sb3_buffers import (
     GWRReplayBuffer,
     MemoryReplayBuffer,
     ReservoirReplayBuffer,
+    check_spaces,
 )
 
 __all__ = [
@@ -231,6 +232,14 @@ def load_replay_buffer(model: OffPolicyAlgorithm, path: str | os.PathLike[str]) 
             f"{got[2]} environment(s); this model has observations {want[0]}, actions {want[1]} "
             f"and {want[2]} (nothing was loaded)"
         )
+    if isinstance(loaded, MemoryReplayBuffer):  # the memory inside must fit too: learn used it
+        dims = check_spaces(type(loaded).__name__, model.observation_space, model.action_space)
+        inner = (loaded.memory.state_dim, loaded.memory.action_dim)
+        if inner != dims:
+            raise ValueError(
+                f"{name!r} holds a {type(loaded).__name__} whose {loaded.WHAT} is of {inner[0]}-d states and "
+                f"{inner[1]}-d actions; this model's are {dims[0]}-d and {dims[1]}-d (nothing was loaded)"
+            )
     if isinstance(loaded, HerReplayBuffer):  # the rest of SB3's load_replay_buffer
         if model.env is None:
             raise ValueError("a HerReplayBuffer needs the model's environment: load the model with env=")
