@@ -66,9 +66,10 @@ class NodeRows:
 
     def __init__(self, capacity: int, node_capacity: int, size: int = 0):
         self.capacity = capacity
-        self.order = np.zeros(allocated_rows(capacity, size), np.int32 if capacity < 2**31 else np.int64)
-        self.start = np.zeros(node_capacity, np.int32 if capacity < 2**31 else np.int64)
-        self.count = np.zeros(node_capacity, self.start.dtype)
+        index = np.dtype(np.int32 if capacity < 2**31 else np.int64)
+        self.order: np.ndarray = np.zeros(allocated_rows(capacity, size), index)
+        self.start: np.ndarray = np.zeros(node_capacity, index)
+        self.count: np.ndarray = np.zeros(node_capacity, index)
         self.size = 0  # rows held
         self.n = 0  # nodes
 

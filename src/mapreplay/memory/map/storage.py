@@ -84,7 +84,7 @@ class NodeStorage:
         b, s, dist = self._bmus(target)
         if b != j:  # another node at distance 0 (ties go to the lower index)
             return b, dist
-        return s, float(self._dist(target, [s])[0])
+        return s, float(self._dist(target, np.array([s]))[0])
 
     def reserve(self, nodes: int, edge_records: int, cells: int) -> None:
         """Allocate every structure once, at a fixed size, and keep it: ``nodes`` nodes,
