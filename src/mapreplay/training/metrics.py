@@ -97,6 +97,8 @@ def read_metrics_table(run_dir: str | os.PathLike[str], keep: Iterable[str] | No
                     at += len(block)
     except (ValueError, UnicodeDecodeError):
         return Metrics.from_rows(read_metrics(run_dir), keep)  # its line and value (or a row loadtxt refused)
+    if at != rows:  # a line counted as a row that loadtxt did not read: read_metrics decides
+        return Metrics.from_rows(read_metrics(run_dir), keep)
     return Metrics({header[i]: data[k] for k, i in enumerate(wanted)}, rows)
 
 
