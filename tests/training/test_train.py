@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from training_helpers import RESULT_COLUMNS, SMALL, results
 
+import mapreplay
 from mapreplay.memory import FIFOReplay, GWRReplay, ReservoirReplay
 from mapreplay.training.config import TrainConfig
 from mapreplay.training.loop import (
@@ -66,7 +67,7 @@ def test_run_folder(runs, memory):
     assert [r["timestep"] for r in rows] == [0, 120, 240, 300]  # step 0, every 120, the end
     config = json.loads((run / "config.json").read_text())
     assert config["config"] == small(run.parent, memory).to_dict()
-    assert config["mapreplay_version"] == "0.1.0"
+    assert config["mapreplay_version"] == mapreplay.__version__ == "0.2.0"
     assert {"torch", "gymnasium", "mujoco", "numpy"} <= set(config["versions"])
     assert json.loads((run / "state.json").read_text())["status"] == "finished"
     mem = (GWRReplay if memory == "gwr" else FIFOReplay).load(run / "memory.npz")
@@ -78,7 +79,8 @@ def test_run_folder(runs, memory):
 def test_fifo_stores_every_step(runs):
     rows = read_metrics(runs["fifo"])
     assert [r["memory_size"] for r in rows] == [0, 120, 240, 300]
-    assert [r["memory_bytes"] for r in rows] == [1024 * 44] * 4  # 1024 rows of (4+1+4+1+1) f32
+    # none at step 0 (an empty buffer allocates no rows), then 1024 rows of (4+1+4+1+1) f32
+    assert [r["memory_bytes"] for r in rows] == [0] + [1024 * 44] * 3
 
 
 def test_reservoir_memory_run(tmp_path):
@@ -86,7 +88,7 @@ def test_reservoir_memory_run(tmp_path):
     run = train(small(tmp_path, "reservoir", capacity=200))
     rows = read_metrics(run)
     assert [r["memory_size"] for r in rows] == [0, 120, 200, 200]
-    assert [r["memory_bytes"] for r in rows] == [200 * 44] * 4  # 200 rows of (4+1+4+1+1) f32
+    assert [r["memory_bytes"] for r in rows] == [0] + [200 * 44] * 3  # 200 rows of (4+1+4+1+1) f32
     mem = ReservoirReplay.load(run / "memory.npz")
     assert (len(mem), mem.seen, mem.capacity) == (200, 300, 200)
     assert json.loads((run / "summary.json").read_text())["memory"] == "reservoir"
@@ -472,7 +474,7 @@ def test_a_lost_state_json_points_at_a_temporary_copy_when_it_is_all_there_is(in
             '{"status": "running", "checkpoint": "../elsewhere"}',
             "checkpoint must be null or a folder name checkpoint-NNNNNNNNN; got '../elsewhere'",
         ),
-        ('{"checkpoint": null}', "status must be one of running, interrupted, finished; got None"),
+        ('{"checkpoint": null}', "status must be one of running, interrupted, finished, failed; got None"),
         ('{"status": "runn', "Unterminated string starting at: line 1 column 12 (char 11)"),
     ],
 )

@@ -65,6 +65,8 @@ class Sweep:
     def _sweep(self) -> int:
         from mapreplay.experiments import sweep as sw
 
+        if self.num_cpus is not None and self.num_cpus < 1:  # -1 left every trial waiting, forever
+            raise UsageError(f"--num-cpus must be a positive integer (trials at a time); got {self.num_cpus}")
         if self.address and self.num_cpus:
             raise UsageError("--num-cpus is for a local Ray; a cluster has the CPUs it has")
         if self.address and self.local:
@@ -114,13 +116,21 @@ class Plot:
     for each environment and setting no run folder has (runs whose folders are not kept)."""
 
     def run(self, given: Mapping[str, str], rest: Sequence[str]) -> int:
+        from mapreplay.plots.archive import PlotInputError
         from mapreplay.plots.make import make_report
 
         try:
             files = make_report(self.results_dir, self.out, archive=self.archive)
-        except (FileNotFoundError, ValueError) as exc:
+        except PlotInputError as exc:  # what it was given: a damaged archive, an --out it cannot use
+            print(f"mapreplay plot: {exc}", file=sys.stderr)
+            return 2
+        except (FileNotFoundError, ValueError) as exc:  # no (readable) run folders
             print(f"mapreplay plot: {exc}", file=sys.stderr)
             return 1
+        except OSError as exc:  # a file it could not write (a read-only or full --out)
+            where = exc.filename if exc.filename is not None else self.out
+            print(f"mapreplay plot: cannot write {str(where)!r} ({exc.strerror or exc})", file=sys.stderr)
+            return 2
         print(f"wrote {len(files)} files to {files[0].parent}")
         for f in files:
             print(f"  {f.name}")

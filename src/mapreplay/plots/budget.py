@@ -163,13 +163,13 @@ def write(runs: list[Run], table: pd.DataFrame, root: Path, out: Path) -> tuple[
     figures' and the tables' file names and the report's section."""
     import matplotlib.pyplot as plt
 
-    from mapreplay.plots.style import colors, env_key, save_figure
+    from mapreplay.plots.style import colors, env_key, save_figure, write_csv
 
     selected = budget_runs(runs)
     if not selected:
         return [], [], ""
     t6 = table6(selected, label_map(table), root)
-    t6.to_csv(out / TABLE_FILE, index=False)
+    write_csv(t6, out / TABLE_FILE)
     envs = sorted(t6["env"].unique(), key=env_key)
     fig, axes = plt.subplots(1, len(envs), figsize=(6.4 * len(envs), 4.8), squeeze=False)
     for ax, env in zip(axes[0], envs, strict=True):

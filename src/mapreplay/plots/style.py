@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from mapreplay.experiments.results import BASELINE
@@ -46,16 +47,20 @@ def setting_key(group: str, value: float, label: str) -> tuple[int, float, str]:
 
 
 def sorted_table(df: pd.DataFrame, extra: Sequence[str] = ()) -> pd.DataFrame:
+    """``df`` in the figures' order: environment (:func:`env_key`), setting
+    (:func:`setting_key`), then the ``extra`` columns; rows that tie keep their order. The key
+    is computed once per setting, not per row (a curve of 600k steps)."""
     if df.empty:
         return df
-    key = df.apply(
-        lambda r: (
-            (env_key(r["env"]), setting_key(r["group"], r["value"], r["setting"]))
-            + tuple(r[c] for c in extra)
-        ),
-        axis=1,
-    )
-    return df.iloc[sorted(range(len(df)), key=lambda i: key.iloc[i])].reset_index(drop=True)
+    names = ["env", "group", "value", "setting"]
+    codes = df.groupby(names, sort=False, dropna=False).ngroup().to_numpy()  # a setting's rows share one
+    first = df.iloc[np.unique(codes, return_index=True)[1]]  # each setting's first row, in code order
+    keys = [(env_key(e), setting_key(g, float(v), lab))
+            for e, g, v, lab in zip(*(first[c].tolist() for c in names), strict=True)]  # fmt: skip
+    rank = np.empty(len(keys), np.int64)
+    rank[sorted(range(len(keys)), key=keys.__getitem__)] = np.arange(len(keys))
+    order = [df[c].to_numpy() for c in reversed(extra)] + [rank[codes]]
+    return df.iloc[np.lexsort(order)].reset_index(drop=True)  # (lexsort is stable: ties keep order)
 
 
 def colors(labels: list[str]) -> dict[str, Any]:
@@ -70,12 +75,32 @@ def colors(labels: list[str]) -> dict[str, Any]:
 
 
 def save_figure(fig: Any, out: Path, stem: str) -> list[str]:
+    """``fig`` as ``stem.png`` and ``stem.pdf`` in ``out``, each written atomically."""
     import matplotlib.pyplot as plt
 
     names = []
     for ext in FIG_FORMATS:
         name = f"{stem}.{ext}"
-        fig.savefig(out / name, dpi=150 if ext == "png" else None)
+        savefig_atomic(fig, out / name, ext, dpi=150 if ext == "png" else None)
         names.append(name)
     plt.close(fig)
     return names
+
+
+def savefig_atomic(fig: Any, path: Path, fmt: str, dpi: float | None = None) -> None:
+    """``fig.savefig`` through a temporary file in ``path``'s folder and a rename: a failure (a
+    full disk, a read-only folder) leaves ``path`` as it was, and its ``OSError`` names it."""
+    from mapreplay.common.files import atomic_open
+
+    with atomic_open(path, "wb") as fh:
+        fig.savefig(fh, dpi=dpi, format=fmt)
+
+
+def write_csv(df: pd.DataFrame, path: Path) -> None:
+    """``df`` as CSV at ``path``, atomically, its text cells safe to open in a spreadsheet
+    (:func:`~mapreplay.plots.archive.spreadsheet_safe`)."""
+    from mapreplay.common.files import atomic_open
+    from mapreplay.plots.archive import spreadsheet_safe
+
+    with atomic_open(path, "w", newline="", encoding="utf-8") as fh:
+        spreadsheet_safe(df).to_csv(fh, index=False, lineterminator="\n")

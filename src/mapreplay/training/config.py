@@ -135,7 +135,9 @@ class TrainConfig:
 
     def validate(self, check_env: bool = True) -> TrainConfig:
         """Raise ``ValueError`` with a one-line message for the first bad setting; with
-        ``check_env`` also make the environment once to check its spaces. Returns ``self``."""
+        ``check_env`` also make the environment once to check its spaces. Returns ``self``.
+        numpy integers and floats are taken as Python's (so that config.json records them)."""
+        _plain_numbers(self)
         _positive_int("max_timesteps", self.max_timesteps)
         _nonneg_int("start_timesteps", self.start_timesteps)
         _positive_int("eval_freq", self.eval_freq)
@@ -144,6 +146,8 @@ class TrainConfig:
         _nonneg_int("checkpoint_every", self.checkpoint_every)
         _positive_int("torch_threads", self.torch_threads)
         _positive_int("capacity", self.capacity)
+        if self.capacity >= 2**62:  # bounded where it is read, whichever memory (row numbers: int64)
+            raise ValueError(f"capacity must be below 2**62; got {self.capacity!r}")
         _check_row_memory(self)
         _check_switch_at(self.env, self.switch_at)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -227,6 +231,18 @@ def default_sampling(variant: Any) -> str | None:
     from mapreplay.memory.map.variant import SAMPLING
 
     return SAMPLING.get(variant) if isinstance(variant, str) else None
+
+
+def _plain_numbers(cfg: TrainConfig) -> None:
+    """numpy integers and floats among the settings as Python's (``switch_at=np.int64(5)``)."""
+    import numpy as np
+
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if isinstance(value, np.integer) and not isinstance(value, np.bool_):
+            setattr(cfg, f.name, int(value))
+        elif isinstance(value, np.floating):
+            setattr(cfg, f.name, float(value))
 
 
 def _positive_int(name: str, value: Any) -> None:
