@@ -34,8 +34,7 @@ from mapreplay.memory.checks import (
     same_vector,
 )
 from mapreplay.memory.map import gwr_file
-from mapreplay.memory.map.adapt import adapt
-from mapreplay.memory.map.chains import Chain, Chains
+from mapreplay.memory.map.chains import Chains
 from mapreplay.memory.map.edges import SlabGraph
 from mapreplay.memory.map.gwr_file import FLOAT16_MAX, FORMAT_VERSION, STORED_LIMIT  # noqa: F401  (re-exported)
 from mapreplay.memory.map.neighbours import NeighbourEdges
@@ -56,11 +55,11 @@ from mapreplay.memory.map.params import (  # noqa: F401  (re-exported: older imp
 )
 from mapreplay.memory.map.samplers import Sampler, gather_batch, make_sampler
 from mapreplay.memory.map.search import CellIndex
-from mapreplay.memory.map.search.distance import brute_force, distances, next_context
-from mapreplay.memory.map.storage import NodeStorage
+from mapreplay.memory.map.search.distance import brute_force, distances
+from mapreplay.memory.map.inputs import Inputs
 
 
-class GWRReplay(NodeStorage):
+class GWRReplay(Inputs):
     """Map-based replay memory (GWR-R).
 
     Every parameter of the paper's Table 1 is a keyword with its default. ``len()`` is the
@@ -102,8 +101,9 @@ class GWRReplay(NodeStorage):
         self.gwr_params = GWRParams(**self.params)  # the same values, checked once above
         p = self.params
         self._ctx_dtype = np.dtype(p["context_dtype"])
-        self.a_T, self.h_T = p["activation_threshold"], p["habituation_threshold"]
         self._authors = p["variant"] == "authors-code"
+        self._setup_inputs()  # the compiled input's constants (memory/map/inputs.py)
+        self.a_T, self.h_T = p["activation_threshold"], p["habituation_threshold"]
         # the authors' train.py's "reset row": (final state, action 0, reset state, reward 0, done 0)
         self._reset_row = (np.zeros(self.action_dim, np.float32), 0.0, 0.0)
         self.K: int = p["context_depth"]
@@ -112,7 +112,7 @@ class GWRReplay(NodeStorage):
         self.alpha = e / e.sum()  # float64: distances are computed in float64 (memory/search.py)
 
         self.rng = np.random.default_rng(seed)
-        self.n = 0
+        self._counts = np.zeros(2, np.int64)  # nodes, linked transitions (memory/map/storage.py)
         # w_j, c_{j,1..K}, h_j, d_j: one spec (memory/nodes.py) for every per-node array
         self.nodes = NodeTable(node_columns(self.state_dim, self.K, self._ctx_dtype), FIRST_CAPACITY)
         self.cells = CellIndex(self.K + 1, self.state_dim, FIRST_CAPACITY)
@@ -123,9 +123,7 @@ class GWRReplay(NodeStorage):
         self.neighbours = NeighbourEdges(node_capacity=FIRST_CAPACITY)
         # which node a replayed transition starts from (memory/samplers.py), chosen once here
         self.sampler: Sampler = make_sampler(p["sampling"], FIRST_CAPACITY)
-        self._n_trans = 0  # linked transitions (= sum of T^C)
         self._chains = Chains(self.K, self.state_dim)  # the temporal streams, by chain id
-        self._nearest = 0  # the cell nearest the last input (where a node inserted for it goes)
         self._nodes_cache: tuple | None = None
         self.reserved: tuple[int, int, int] | None = None  # (nodes, edge records, cells): reserve()
         self.last_bmus: tuple[int, int, float] = (-1, -1, math.inf)  # the last input's b, s, dist_b
@@ -267,86 +265,6 @@ class GWRReplay(NodeStorage):
         return v
 
     # =========================================================================================
-    # one input state (Algorithm 2)
-
-    def _input(self, x: np.ndarray, ch: Chain, link: tuple[np.ndarray, float, float] | None) -> None:
-        C = ch.context
-        target = np.concatenate([x[None], C])  # (K+1, d): what w_j, c_{j,1..K} are measured against
-        b, s, dist_b = self._bmus(target)  # line 5
-        self.last_bmus = (b, s, dist_b)  # (what learn() callers read)
-        activation = math.exp(-dist_b)  # a_b = exp(-dist)
-        h_b = float(self.nodes.h[b])
-        habituated = h_b < self.h_T if self.params["strict_habituation"] else h_b <= self.h_T
-        done = link[2] if link is not None else 0.0
-        insert = activation < self.a_T and habituated  # line 6
-        if insert:
-            node = self._new_node(x, C, done, self._nearest)  # line 7: w_r = x, d_r = d_t (Eq. 2)
-            if self._authors:  # their code: r gets no edge, and the edge b - s is made, not dropped
-                self.neighbours.connect(b, s)
-            else:
-                self.neighbours.connect(node, b)  # line 8
-                self.neighbours.connect(node, s)
-                self.neighbours.disconnect(b, s)
-        else:
-            node = b
-            if self._authors:  # their code: line 11 removes the edge b - s
-                self.neighbours.disconnect(b, s)
-            else:
-                self.neighbours.connect(b, s)  # line 11: create or reset (age 0)
-            self._adapt(b, target)  # lines 12 and 15
-            if link is not None:  # line 13, Eq. 1: d_b <- phi * d_t + (1 - phi) * d_b
-                phi = self.params["phi"]
-                self.nodes.done[b] = phi * done + (1.0 - phi) * self.nodes.done[b]
-        if link is not None and ch.prev >= 0:
-            self._link(ch.prev, node, link[0], link[1])  # lines 9c / 13, Eqs. 3-5
-        self._update_context(ch, node)  # line 17
-        ch.prev = node
-        if not insert and self._authors:  # their code: each neighbour update removed its edge
-            self.neighbours.disconnect_all(b)
-        elif not insert:  # line 14: age b's edges, drop old ones, then (optionally) lone nodes
-            partners = self.neighbours.age_and_prune(b, self.params["max_edge_age"])
-            if self.params["remove_isolated_nodes"] and partners:
-                lone = {j for j in partners if self.neighbours.degree(j) == 0}
-                for j in sorted(lone, reverse=True):  # descending: a swap never moves a pending one
-                    self._remove_node(j)
-
-    def _adapt(self, b: int, target: np.ndarray) -> None:
-        """Move the BMU and its neighbours toward the input, then habituate them (lines 12, 15:
-        :mod:`~mapreplay.memory.map.adapt`, float32 as numpy computes it)."""
-        p, f32 = self.params, np.float32
-        consts = (f32(p["eps_b"]), f32(p["eps_n"]), f32(p["tau_b"] * p["kappa"]), f32(p["tau_b"]),
-                  f32(p["tau_n"] * p["kappa"]), f32(p["tau_n"]))  # fmt: skip
-        nbrs = self.neighbours.neighbours(b)
-        nodes = self._nodes()
-        adapt(b, nbrs, target, *nodes, self.nodes.h, *consts)  # type: ignore[call-arg]
-        self.cells.moved(np.append(nbrs, b), nodes)  # the search's bounds cover them again
-
-    def _link(self, p: int, j: int, action: np.ndarray, reward: float) -> None:
-        """Temporal edge ``p -> j``: Eq. 3 ``T^C += 1``; Eqs. 4-5 average action and reward
-        (the first time they are set to ``a_t``, ``r_t``)."""
-        T = self.temporal
-        first = T.deg[p] == 0  # p had no outgoing edge: it becomes a source
-        slot = T.find(p, j)
-        if slot < 0:
-            T.append(p, j, count=1, action=action, reward=reward)  # T^A(1) = a_t, T^R(1) = r_t
-        else:
-            phi = np.float32(self.params["phi"])
-            T.data["count"][slot] += 1  # Eq. 3
-            acts = T.data["action"]
-            acts[slot] = phi * action + (1 - phi) * acts[slot]  # Eq. 4
-            T.data["reward"][slot] = phi * np.float32(reward) + (1 - phi) * T.data["reward"][slot]  # Eq. 5
-        self.sampler.linked(p, first)
-        self._n_trans += 1
-
-    def _update_context(self, ch: Chain, b: int) -> None:
-        """Global context for the next input (Gamma-GWR), from b's values after this step:
-        C_1 = beta * c_{b,1} + (1 - beta) * w_b;  C_k = beta * c_{b,k} + (1 - beta) * c_{b,k-1}."""
-        if self.K == 0:
-            return
-        ch.context = np.empty((self.K, self.state_dim), np.float32)
-        next_context(*self._nodes(), b, np.float32(self.params["beta"]), ch.context)  # type: ignore[call-arg]
-
-    # =========================================================================================
     # best-matching units (mypy types numba kernels as Dispatcher, whose stub takes no arguments)
 
     def _nodes(self) -> tuple:
@@ -364,12 +282,11 @@ class GWRReplay(NodeStorage):
         return distances(target.astype(np.float64), *self._nodes(), self.alpha, idx)  # type: ignore[call-arg]
 
     def _bmus(self, target: np.ndarray) -> tuple[int, int, float]:
-        """Exact BMU and second BMU (ties to the lower index), and the BMU's distance; also
-        notes the search cell whose position centre is nearest, where a node inserted for this
-        input goes
-        (:mod:`mapreplay.memory.map.search` says how, and why it is exact)."""
+        """Exact BMU and second BMU (ties to the lower index), and the BMU's distance
+        (:mod:`mapreplay.memory.map.search` says how, and why it is exact; ``add`` searches in
+        :func:`~mapreplay.memory.map.step.step`, the same way)."""
         T = target.astype(np.float64)
-        b, s, dist, self._nearest = self.cells.search(T, self._nodes(), self.alpha)
+        b, s, dist, _ = self.cells.search(T, self._nodes(), self.alpha)
         if self.n < self._brute_below:  # tests compare the two
             b, s, dist = brute_force(T, *self._nodes(), self.alpha, self.n)  # type: ignore[call-arg]
         return b, s, dist

@@ -15,15 +15,18 @@ from __future__ import annotations
 
 from typing import Any
 
+import numba
 import numpy as np
 
 from mapreplay.memory.base import grown
 
 _MIN_SLAB = 1
 _DEAD_FRACTION = 8  # compact when dead slots >= live / 8 (each compaction copies the arena once)
+USED, LIVE = 0, 1  # SlabGraph.meta's entries
 
 
-def _next_slab(cap: int) -> int:
+@numba.njit(cache=True)
+def next_slab(cap):
     return max(_MIN_SLAB, cap + 1, (3 * cap + 1) // 2)
 
 
@@ -47,8 +50,10 @@ class SlabGraph:
         self.cap = np.zeros(node_capacity, np.int32)
         self.nbr = np.full(arena_capacity, -1, np.int32)
         self.data = {k: np.zeros((arena_capacity, *shape), dt) for k, (dt, shape) in payload.items()}
-        self.used = 0  # arena high-water mark
-        self.live = 0  # edges stored (sum of deg)
+        self.meta = np.zeros(2, np.int64)  # used: the arena's high-water mark; live: edges (sum of deg)
+
+    used = property(lambda self: int(self.meta[USED]), lambda self, v: self.meta.__setitem__(USED, v))
+    live = property(lambda self: int(self.meta[LIVE]), lambda self, v: self.meta.__setitem__(LIVE, v))
 
     # -- sizes -------------------------------------------------------------------------------
     @property
@@ -150,7 +155,7 @@ class SlabGraph:
         ``self.data`` only after this call."""
         deg, cap = int(self.deg[i]), int(self.cap[i])
         if deg == cap:
-            self._move_slab(i, _next_slab(cap))
+            self._move_slab(i, next_slab(cap))
         slot = int(self.start[i]) + deg
         self.nbr[slot] = j
         for name, arr in self.data.items():
@@ -273,3 +278,54 @@ class SlabGraph:
         pairs = self.sources()[: len(live_targets)] * n + live_targets
         if len(np.unique(pairs)) != len(pairs):
             raise ValueError(f"edge tables {prefix!r} list an edge twice")
+
+
+# -- the temporal edge of one transition, compiled (the map's hot path: memory/map/step.py) -----
+
+
+@numba.njit(cache=True)
+def find_slot(start, deg, nbr, i, j):
+    """Arena slot of the edge ``i -> j``, or -1."""
+    for q in range(start[i], start[i] + deg[i]):
+        if nbr[q] == j:
+            return q
+    return -1
+
+
+@numba.njit(cache=True)
+def slab_room(start, deg, cap, nbr, meta, i):
+    """Whether one more edge fits i's slab without the arena growing or being compacted (which
+    :meth:`SlabGraph.append` does in Python)."""
+    d, c = deg[i], cap[i]
+    if d < c:
+        return True
+    grow = next_slab(c) - c if c > 0 and start[i] + c == meta[USED] else next_slab(c)
+    return meta[USED] + grow <= len(nbr)
+
+
+@numba.njit(cache=True)
+def append_edge(start, deg, cap, nbr, meta, count, action, reward, i, j, a, r):
+    """:meth:`SlabGraph.append` of ``i -> j`` with count 1, action ``a`` and reward ``r``
+    (float32), where :func:`slab_room` said it fits: a full slab moves to the arena's end at
+    :func:`next_slab` of its size (the arena's last slab grows in place). Returns the slot."""
+    d, c = deg[i], cap[i]
+    if d == c:
+        new_cap = next_slab(c)
+        old = start[i]
+        if c > 0 and old + c == meta[USED]:
+            meta[USED] += new_cap - c
+        else:
+            new = meta[USED]
+            for q in range(d):
+                nbr[new + q], count[new + q], reward[new + q] = nbr[old + q], count[old + q], reward[old + q]
+                action[new + q] = action[old + q]
+            nbr[old : old + c] = -1
+            start[i] = new
+            meta[USED] = new + new_cap
+        cap[i] = new_cap
+    slot = start[i] + d
+    nbr[slot], count[slot], reward[slot] = j, 1, np.float32(r)
+    action[slot] = a
+    deg[i] = d + 1
+    meta[LIVE] += 1
+    return slot

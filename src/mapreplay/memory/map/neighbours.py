@@ -23,7 +23,7 @@ _USED, _FREE, _N_FREE, _COUNT = 0, 1, 2, 3  # meta's entries
 
 
 @numba.njit(cache=True)
-def _find(head, ends, nxt, i, j):
+def find_edge(head, ends, nxt, i, j):
     """The record of the edge ``i - j``, or -1."""
     e = head[i]
     while e >= 0:
@@ -35,7 +35,7 @@ def _find(head, ends, nxt, i, j):
 
 
 @numba.njit(cache=True)
-def _unlink(head, ends, nxt, meta, e):
+def unlink_edge(head, ends, nxt, meta, e):
     for k in range(2):  # take e out of both endpoints' lists
         node = ends[e, k]
         prev, cur = -1, head[node]
@@ -54,9 +54,9 @@ def _unlink(head, ends, nxt, meta, e):
 
 
 @numba.njit(cache=True)
-def _connect(head, ends, nxt, age, meta, i, j):
+def connect_edge(head, ends, nxt, age, meta, i, j):
     """Create ``i - j`` at age 0 or reset its age; the caller made room for one record."""
-    e = _find(head, ends, nxt, i, j)
+    e = find_edge(head, ends, nxt, i, j)
     if e >= 0:
         age[e] = 0
         return
@@ -76,7 +76,7 @@ def _connect(head, ends, nxt, age, meta, i, j):
 
 
 @numba.njit(cache=True)
-def _age_and_prune(head, ends, nxt, age, meta, i, max_age, out):
+def age_and_prune_edges(head, ends, nxt, age, meta, i, max_age, out):
     """Age ``i``'s edges by one, unlink those older than ``max_age`` (in list order); their other
     endpoints go to ``out`` (as long as ``i``'s degree); returns how many."""
     m = 0
@@ -88,13 +88,13 @@ def _age_and_prune(head, ends, nxt, age, meta, i, max_age, out):
         if age[e] > max_age:
             out[m] = ends[e, 1 - k]
             m += 1
-            _unlink(head, ends, nxt, meta, e)
+            unlink_edge(head, ends, nxt, meta, e)
         e = after
     return m
 
 
 @numba.njit(cache=True)
-def _neighbours(head, ends, nxt, i, out):
+def list_neighbours(head, ends, nxt, i, out):
     m = 0
     e = head[i]
     while e >= 0:
@@ -104,6 +104,41 @@ def _neighbours(head, ends, nxt, i, out):
         out[m] = ends[e, 1 - k]
         m += 1
         e = nxt[e, k]
+    return m
+
+
+@numba.njit(cache=True)
+def drop_oldest_edge(head, ends, nxt, age, meta):
+    """Unlink the live edge of the greatest age (of those, the lowest record)."""
+    e, oldest = 0, -1
+    for r in range(meta[_USED]):
+        a = age[r] if ends[r, 0] >= 0 else -1
+        if a > oldest:
+            e, oldest = r, a
+    unlink_edge(head, ends, nxt, meta, e)
+
+
+@numba.njit(cache=True)
+def room_for_edge(head, ends, nxt, age, meta, max_records, i, j, dry):
+    """What :meth:`NeighbourEdges.connect` does before it connects ``i - j``: False where the
+    records must grow (the caller grows them), else True, having dropped the oldest edge where a
+    map of ``max_records`` (-1: none) needs room (unless ``dry``: then nothing changes)."""
+    if meta[_FREE] >= 0 or meta[_USED] < len(age):
+        return True
+    if max_records < 0 or len(age) < max_records:
+        return False
+    if not dry and find_edge(head, ends, nxt, i, j) < 0:
+        drop_oldest_edge(head, ends, nxt, age, meta)
+    return True
+
+
+@numba.njit(cache=True)
+def unlink_all(head, ends, nxt, meta, i):
+    """Remove every edge of ``i`` (in list order); returns how many there were."""
+    m = 0
+    while head[i] >= 0:  # the first record of i's list is always the next one in its order
+        unlink_edge(head, ends, nxt, meta, head[i])
+        m += 1
     return m
 
 
@@ -156,7 +191,7 @@ class NeighbourEdges:
 
     def neighbours(self, i: int) -> np.ndarray:
         """The ids of ``i``'s neighbours, in list order (a new array)."""
-        while (m := _neighbours(self.head, self.ends, self.nxt, i, self._buf)) < 0:
+        while (m := list_neighbours(self.head, self.ends, self.nxt, i, self._buf)) < 0:
             self._buf = np.empty(2 * len(self._buf), np.int64)
         return self._buf[:m].copy()
 
@@ -164,7 +199,7 @@ class NeighbourEdges:
         return len(self._records(i))
 
     def _find(self, i: int, j: int) -> int:
-        return int(_find(self.head, self.ends, self.nxt, i, j))
+        return int(find_edge(self.head, self.ends, self.nxt, i, j))
 
     # -- updates -----------------------------------------------------------------------------
     def connect(self, i: int, j: int) -> None:
@@ -175,14 +210,11 @@ class NeighbourEdges:
                 self._grow_records()
             elif self._find(i, j) < 0:
                 self._drop_oldest()
-        _connect(self.head, self.ends, self.nxt, self.age, self.meta, i, j)
+        connect_edge(self.head, self.ends, self.nxt, self.age, self.meta, i, j)
 
     def _drop_oldest(self) -> None:
         """Unlink the live edge of the greatest age (of those, the lowest record)."""
-        used = self.used
-        live = self.ends[:used, 0] >= 0
-        e = int(np.argmax(np.where(live, self.age[:used], -1)))
-        _unlink(self.head, self.ends, self.nxt, self.meta, e)
+        drop_oldest_edge(self.head, self.ends, self.nxt, self.age, self.meta)
 
     def reserve_records(self, capacity: int) -> None:
         """Allocate exactly ``capacity`` records (at least those handed out) and never grow past."""
@@ -194,29 +226,26 @@ class NeighbourEdges:
 
     def disconnect(self, i: int, j: int) -> bool:
         """Remove the edge ``i - j``; False if there was none."""
-        e = _find(self.head, self.ends, self.nxt, i, j)
+        e = find_edge(self.head, self.ends, self.nxt, i, j)
         if e < 0:
             return False
-        _unlink(self.head, self.ends, self.nxt, self.meta, e)
+        unlink_edge(self.head, self.ends, self.nxt, self.meta, e)
         return True
 
     def disconnect_all(self, i: int) -> int:
         """Remove every edge of ``i``; returns how many there were."""
-        records = self._records(i)
-        for e, _ in records:
-            _unlink(self.head, self.ends, self.nxt, self.meta, e)
-        return len(records)
+        return int(unlink_all(self.head, self.ends, self.nxt, self.meta, i))
 
     def age_and_prune(self, i: int, max_age: int) -> list[int]:
         """Age every edge of ``i`` by one and remove those older than ``max_age``; returns the
         other endpoints of the removed edges."""
         out = self._buf
         while True:  # out must hold i's degree; ask again with more room if it might not
-            m = _neighbours(self.head, self.ends, self.nxt, i, out)
+            m = list_neighbours(self.head, self.ends, self.nxt, i, out)
             if m >= 0:
                 break
             out = self._buf = np.empty(2 * len(out), np.int64)
-        m = _age_and_prune(self.head, self.ends, self.nxt, self.age, self.meta, i, max_age, out)
+        m = age_and_prune_edges(self.head, self.ends, self.nxt, self.age, self.meta, i, max_age, out)
         return out[:m].tolist()
 
     def move_node(self, old: int, new: int) -> None:

@@ -39,7 +39,9 @@ class Sampler:
 
     def __init__(self, node_capacity: int):
         self.src_list = np.zeros(node_capacity, np.int32)
-        self.n_src = 0
+        self.meta = np.zeros(2, np.int64)  # the sources listed; (edge-count) the transitions listed
+
+    n_src = property(lambda self: int(self.meta[0]), lambda self, v: self.meta.__setitem__(0, v))
 
     @property
     def trans_src(self) -> np.ndarray:
@@ -144,7 +146,8 @@ class EdgeCount(Sampler):
     def __init__(self, node_capacity: int):
         super().__init__(node_capacity)
         self._trans_src = np.zeros(FIRST_CAPACITY, np.int32)
-        self.n = 0
+
+    n = property(lambda self: int(self.meta[1]), lambda self, v: self.meta.__setitem__(1, v))
 
     @property
     def trans_src(self) -> np.ndarray:
@@ -241,6 +244,18 @@ def _successors(src, start, deg, count, u):
                 break
         slots[b] = slot
     return slots
+
+
+@numba.njit(cache=True)
+def link_source(src_list, trans_src, meta, p, first):
+    """:meth:`Sampler.linked` of node ``p`` (``trans_src`` empty for uniform-node; the caller has
+    made room in it for edge-count)."""
+    if first:
+        src_list[meta[0]] = p
+        meta[0] += 1
+    if len(trans_src):
+        trans_src[meta[1]] = p
+        meta[1] += 1
 
 
 @numba.njit(cache=True)

@@ -18,7 +18,8 @@ class NodeStorage:
     """Node ``j`` of the map is row ``j`` of every structure below; these methods keep them in
     step. The map (GWRReplay) sets the attributes and gives :meth:`_nodes`."""
 
-    n: int
+    _counts: np.ndarray  # [nodes, linked transitions]: int64, so that compiled code updates them
+    _args: tuple | None  # the tables as the compiled input takes them (None: gather them again)
     nodes: NodeTable
     cells: CellIndex
     temporal: SlabGraph
@@ -27,7 +28,9 @@ class NodeStorage:
     alpha: np.ndarray
     reserved: tuple[int, int, int] | None
     _chains: Chains
-    _n_trans: int
+
+    n = property(lambda self: int(self._counts[0]), lambda self, v: self._counts.__setitem__(0, v))
+    _n_trans = property(lambda self: int(self._counts[1]), lambda self, v: self._counts.__setitem__(1, v))
 
     def _nodes(self) -> tuple:
         raise NotImplementedError
@@ -93,6 +96,7 @@ class NodeStorage:
         self.neighbours.reserve_records(int(edge_records))
         self.cells.reserve_cells(int(cells))
         self.reserved = (int(nodes), int(edge_records), int(cells))
+        self._args = None
 
     def remove_node(self, r: int) -> int:
         """Remove node ``r`` with its neighbourhood and temporal edges; the last node takes its
@@ -109,6 +113,7 @@ class NodeStorage:
             raise RuntimeError(
                 f"the map's {self.reserved[0]} reserved nodes are all in use: remove one first"
             )
+        self._args = None
         new = self.nodes.grow(need, exact)
         self.cells.grow_nodes(new)
         self.temporal.grow_nodes(new)
@@ -125,6 +130,7 @@ class NodeStorage:
         nodes.done[r] = done  # Eq. 2
         self.n += 1
         self.cells.insert(r, cell, self._nodes(), self.alpha, self.n)
+        self._args = None  # (a split may have grown the cells)
         return r
 
     def _out_count(self, j: int) -> int:
@@ -134,6 +140,7 @@ class NodeStorage:
     def _remove_node(self, r: int) -> None:
         """Remove node ``r`` and its temporal edges (Algorithm 2 line 14); the last node
         takes its index, and every structure that named it is renamed."""
+        self._args = None
         T = self.temporal
         # temporal edges into r
         slots, _ = T.live_slots()

@@ -38,20 +38,11 @@ import math
 import numba
 import numpy as np
 
-from mapreplay.memory.map.search.distance import block_value, pair_dist, visit_cell
-from mapreplay.memory.map.search.scan import scan
+from mapreplay.memory.map.search.distance import block_value, consider, pair_dist, visit_cell
 
 _WIDEN = 1e-9  # relative widening of radii and narrowing of bounds (float64 error is ~1e-16)
-# the projection pass instead of the cells once more than 1/64 of the cells stay open: on
-# HalfCheetah's 62k-node map (a_T .55) the pass is cheaper whenever the cells open more than a
-# percent or two (1/16: 342 us a search, 1/32: 190, 1/64: 168, always: 184); on maps the cells
-# prune well few cells open and the pass is never taken (measured with the linear pass, before
-# the grid of projection.py, which is cheaper still: not re-tuned since)
-OPEN_SHARE = 64
-# ...but the projections (41 bytes a node) are only made once more than 1/16 stay open: on the
-# benchmark's random walk a few searches open more than 1/64, and the pass would cost bytes there
-# for nothing
-PROJECT_SHARE = 16
+# the nodes in index order instead of cell by cell once more than 1/8 of the cells stay open
+SCAN_SHARE = 8
 MIN_SPLIT = 32  # small cells: a visit reads its members' rows scattered over the tables, a miss each
 
 
@@ -72,18 +63,34 @@ def _cell_bound(T, centres, radii, alpha, c, first_block):
 
 
 @numba.njit(cache=True)
-def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_cells, grid, n):
-    """See the module docstring. Returns (b, s, dist_b, the cell whose position centre is nearest
-    the input: a new node for it joins that cell, how many cells stayed open after the first).
-    Every cell's position bound (d operations a cell); the cell of lowest bound is measured, of
-    equal bounds the one whose centre is nearest (on HalfCheetah's states many cells' bounds are
-    0, and the lowest-indexed of them, taken before, left a second best 3.7 times the final one:
-    the pass then measured 506 nodes a search instead of 72); then the
-    cells whose bound does not exceed the second best, in order of bound, until one exceeds it
-    (it only falls), each measured unless its context blocks' bound added exceeds it too."""
+def nearest_cell(T, centres, n_cells):
+    """The cell whose position centre is nearest the input (the lowest of equals): where a node
+    inserted for it goes."""
+    nearest, nearest_e = 0, math.inf
+    for c in range(n_cells):
+        s = 0.0
+        for i in range(T.shape[1]):
+            diff = T[0, i] - centres[0, c, i]
+            s += diff * diff
+        e = math.sqrt(s)
+        if e < nearest_e:
+            nearest, nearest_e = c, e
+    return nearest
+
+
+@numba.njit(cache=True)
+def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, cell_of, n_cells, n):
+    """See the module docstring. Returns (b, s, dist_b). Every cell's position bound (d operations
+    a cell); the cell of lowest bound is measured, of equal bounds the one whose centre is nearest
+    (on HalfCheetah's states many cells' bounds are 0, and the lowest-indexed of them left a second
+    best 3.7 times the final one); then the cells whose bound does not exceed the second best, in
+    order of bound, until one exceeds it (it only falls), each measured unless its context blocks'
+    bound added exceeds it too. Where more than :data:`SCAN_SHARE` of the cells stay open (states
+    of high intrinsic dimension: the coverage memory's map, which keeps no node tree) the nodes are
+    read instead in index order, contiguously, those of cells whose bound exceeds the second best
+    skipped: the same nodes, without the scattered reads of each cell's list."""
     K1, d = T.shape
     lb0 = np.empty(n_cells)
-    nearest, nearest_e = 0, math.inf
     first, first_lb, first_e = 0, math.inf, math.inf
     for c in range(n_cells):
         s = 0.0
@@ -91,8 +98,6 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_c
             diff = T[0, i] - centres[0, c, i]
             s += diff * diff
         e = math.sqrt(s)
-        if e < nearest_e:  # the cell whose position centre is nearest: where a new node goes
-            nearest, nearest_e = c, e
         lb0[c] = alpha[0] * (e - radii[c, 0]) * (1.0 - _WIDEN) if e > radii[c, 0] else 0.0
         if lb0[c] < first_lb or (lb0[c] == first_lb and e < first_e):
             first, first_lb, first_e = c, lb0[c], e  # the lowest bound, then the nearest centre
@@ -105,11 +110,11 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_c
         if c != first and lb0[c] <= best[3]:
             todo[m] = c
             m += 1
-    if m > n_cells // OPEN_SHARE and grid[0].shape[0]:  # the cells prune little: projections instead
-        P, maxnorm, geo, shape, cstart, snode, srows, dirty, drows, n_dirty = grid
-        scan(T, w, ctx32, ctx16, half, alpha, P, maxnorm, geo, shape, cstart, snode, srows, dirty, drows,
-             n_dirty, n, best)  # fmt: skip
-        return int(best[0]), int(best[1]), best[2], nearest, m
+    if m > n_cells // SCAN_SHARE:
+        for j in range(n):
+            if cell_of[j] != first and lb0[cell_of[j]] <= best[3]:
+                consider(j, T, w, ctx32, ctx16, half, alpha, best)
+        return int(best[0]), int(best[1]), best[2]
     for c in todo[:m][np.argsort(lb0[todo[:m]])]:
         if lb0[c] > best[3]:
             break  # the second best only falls: every later cell's bound is at least as large
@@ -118,7 +123,7 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, n_c
             if lb > best[3]:
                 continue
         visit_cell(c, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
-    return int(best[0]), int(best[1]), best[2], nearest, m
+    return int(best[0]), int(best[1]), best[2]
 
 
 @numba.njit(cache=True)

@@ -1,6 +1,8 @@
 """The search cells of one map (:class:`CellIndex`): which node is in which cell, the cells'
-centres and radii, and the calls the map makes when nodes are inserted, moved or removed. The
-kernels, and why the search is exact, are in :mod:`~mapreplay.memory.map.search.cells`."""
+centres and radii, and the calls the map makes when nodes are inserted, moved or removed; it also
+keeps the map's node tree (:mod:`~mapreplay.memory.map.search.nodetree`), which searches a map
+that is not reserved once it has :data:`TREE_FROM` nodes. The kernels, and why the search is
+exact, are in :mod:`~mapreplay.memory.map.search.cells` and :mod:`~mapreplay.memory.map.search.tree`."""
 
 from __future__ import annotations
 
@@ -9,18 +11,12 @@ import math
 import numpy as np
 
 from mapreplay.memory.base import grown
-from mapreplay.memory.map.search.cells import (
-    MIN_SPLIT,
-    OPEN_SHARE,
-    PROJECT_SHARE,
-    cover,
-    link,
-    moved,
-    search_cells,
-    split,
-)
-from mapreplay.memory.map.search.projection import Projection
-from mapreplay.memory.map.search.scan import MIN_CELLS
+from mapreplay.memory.map.search.cells import MIN_SPLIT, cover, link, moved, nearest_cell, search_cells, split
+from mapreplay.memory.map.search.nodetree import NodeTree, dirty_limit
+from mapreplay.memory.map.search.tree import add_dirty, removed, tree_search
+from mapreplay.memory.map.search.tree import moved as tree_moved
+
+TREE_FROM = 1024  # nodes from which a map that is not reserved is searched through its node tree
 
 # stand-ins for the context table a map does not have (float32 or float16): the kernels take both
 _NO_F32 = np.zeros((1, 1, 1), np.float32)
@@ -33,19 +29,45 @@ class CellIndex:
     Per node: ``cell_of`` and ``nxt`` (the next member of its cell, -1 at the end), int32.
     Per cell: centres and radii of the K+1 blocks (float64; centres block-major, ``(K+1, cells,
     d)``, so the search's pass over every position centre reads one contiguous array), the
-    first member, the member count and the moves since it was last measured; ``proj``, the
-    fallback's projected positions (:mod:`~mapreplay.memory.map.search.projection`)."""
+    first member, the member count and the moves since it was last measured; ``tree``, the node
+    tree (derived, not saved)."""
 
     def __init__(self, blocks: int, dim: int, node_capacity: int, cell_capacity: int = 4):
         self.blocks, self.dim = blocks, dim
         self.cell_of = np.zeros(node_capacity, np.int32)
         self.nxt = np.full(node_capacity, -1, np.int32)
-        self.n_cells, self.n, self.fallbacks = 1, 0, 0
-        self.proj = Projection(dim, node_capacity)
+        self.meta = np.array([1, 0, -1], np.int64)  # cells in use, nodes, max_cells (-1: none)
+        self.tree = NodeTree(dim, blocks, node_capacity)
+        self._tree_from = TREE_FROM
+        self.due = np.zeros(2)  # nodes, dirty nodes at which keep_tree has work to do
+        self._set_due()
         self._alloc_cells(cell_capacity)
-        # a map with a fixed byte budget (GWRReplay.reserve): at most this many cells (a full
-        # cell is then not split: the search stays exact, only slower), and no projections
-        self.max_cells: int | None = None
+
+    n_cells = property(lambda self: int(self.meta[0]), lambda self, v: self.meta.__setitem__(0, v))
+    n = property(lambda self: int(self.meta[1]), lambda self, v: self.meta.__setitem__(1, v))
+
+    @property
+    def tree_from(self) -> int:
+        """Nodes from which the node tree searches the map (tests lower it)."""
+        return self._tree_from
+
+    @tree_from.setter
+    def tree_from(self, value: int) -> None:
+        self._tree_from = value
+        self._set_due()
+
+    def _set_due(self) -> None:
+        t = self.tree
+        if not t.active:
+            self.due[:] = (self._tree_from if self.meta[2] < 0 else math.inf), math.inf
+        else:
+            self.due[:] = (2 * t.n_at if t.projected else math.inf), dirty_limit(t.n_at_build)
+
+    @property
+    def max_cells(self) -> int | None:
+        """A map with a fixed byte budget (GWRReplay.reserve): at most this many cells (a full
+        cell is then not split: the search stays exact, only slower), and no node tree."""
+        return None if self.meta[2] < 0 else int(self.meta[2])
 
     def _alloc_cells(self, cap: int) -> None:
         k, grow = self.n_cells, hasattr(self, "centres")
@@ -61,11 +83,11 @@ class CellIndex:
     @property
     def nbytes(self) -> int:
         arrays = (self.cell_of, self.nxt, self.centres, self.radii, self.head, self.count, self.moves)
-        return sum(a.nbytes for a in arrays) + self.proj.nbytes
+        return sum(a.nbytes for a in arrays) + self.tree.nbytes
 
     def used_nbytes(self, n: int) -> int:
         per_cell = self.centres[:, 0].nbytes + self.radii[0].nbytes + 12
-        return n * 8 + self.n_cells * per_cell + self.proj.used_nbytes(n)
+        return n * 8 + self.n_cells * per_cell + self.tree.used_nbytes(n)
 
     def grow_nodes(self, capacity: int) -> None:
         for name, fill in (("cell_of", 0), ("nxt", -1)):
@@ -73,7 +95,7 @@ class CellIndex:
             new = np.full(capacity, fill, np.int32)
             new[: len(old)] = old
             setattr(self, name, new)
-        self.proj.grow_nodes(capacity)
+        self.tree.grow_nodes(capacity)
 
     def reserve_cells(self, capacity: int) -> None:
         """Allocate exactly ``capacity`` cells (at least those in use) and make no more."""
@@ -81,7 +103,8 @@ class CellIndex:
             raise ValueError(f"cannot reserve {capacity} search cells: {self.n_cells} are in use")
         if capacity != len(self.head):
             self._alloc_cells(capacity)
-        self.max_cells = capacity
+        self.meta[2] = capacity
+        self._set_due()
 
     def _reserve_cell(self, splitting: int = -1, nodes: tuple = ()) -> int:
         """A cell for splitting cell ``splitting``: a new one; at :attr:`max_cells`, the cell
@@ -120,17 +143,24 @@ class CellIndex:
     def insert(self, j: int, c: int, nodes: tuple, alpha: np.ndarray, n: int) -> None:
         """Node j (already stored) joins cell c; a cell grown past its limit is split."""
         self.n = n
-        self.proj.changed(np.array([j]), nodes[0], n)
+        tree = self.tree
+        if tree.active:
+            if tree.n_dirty == len(tree.dirty):
+                tree.build(nodes, alpha, n - 1)  # (j is not in it yet: it joins the dirty list)
+                self._set_due()
+            add_dirty(j, *nodes, alpha, tree.A, tree.maxnorm, tree.spos, tree.dirty, tree.dkeys, tree.meta)  # type: ignore[call-arg]
         link(j, c, *nodes, self.centres, self.radii, self.head, self.nxt, self.count, self.cell_of)  # type: ignore[call-arg]
         if self.count[c] > max(MIN_SPLIT, math.isqrt(n) // 2) and (new := self._reserve_cell(c, nodes)) >= 0:
             split(c, new, *nodes, alpha, self.centres, self.radii, self.head, self.nxt, self.count,  # type: ignore[call-arg]
                   self.cell_of)  # fmt: skip
             self.moves[c] = self.moves[new] = 0
 
-    def moved(self, js: np.ndarray, nodes: tuple) -> None:
+    def moved(self, js: np.ndarray, nodes: tuple, alpha: np.ndarray) -> None:
         """Nodes ``js`` moved: their cells' radii cover them again; a cell whose members have
-        moved as often as it has members is re-measured."""
-        self.proj.changed(js, nodes[0], self.n)
+        moved as often as it has members is re-measured; the tree's keys and boxes follow."""
+        t = self.tree
+        if t.active:
+            tree_moved(js, *nodes, alpha, t.A, t.maxnorm, t.lo, t.hi, t.lstart, t.spos, t.keys, t.dkeys)  # type: ignore[call-arg]
         moved(js, *nodes, self.centres, self.radii, self.head, self.nxt, self.count, self.moves,  # type: ignore[call-arg]
               self.cell_of)  # fmt: skip
 
@@ -150,19 +180,36 @@ class CellIndex:
         """Node r leaves its cell; the last node ``last`` then takes index r (swap-remove)."""
         self.count[self._relink(r, int(self.nxt[r]))] -= 1
         self.n = last
-        self.proj.removed(r, last)
+        t = self.tree
+        if t.active:
+            removed(r, last, t.snode, t.spos, t.dirty, t.dkeys, t.meta)  # type: ignore[call-arg]
         if r != last:
             self.nxt[r], self.cell_of[r] = self.nxt[last], self._relink(last, r)
 
     def search(self, T: np.ndarray, nodes: tuple, alpha: np.ndarray) -> tuple[int, int, float, int]:
-        P = self.proj
-        b, s, dist, c, opened = search_cells(T, *nodes, alpha, self.centres, self.radii, self.head,  # type: ignore[call-arg]
-                                             self.nxt, self.n_cells, P.search_args(), self.n)  # fmt: skip
-        self.fallbacks += P.active and opened > self.n_cells // OPEN_SHARE  # (the pass was taken)
-        if opened > self.n_cells // PROJECT_SHARE and self.n_cells >= MIN_CELLS and self.max_cells is None:
-            P.refresh(nodes[0], self.n)  # P for the next search, if none yet or the map has doubled
-            # (any orthonormal P is exact: when it is computed changes no result)
-        return b, s, dist, c
+        """The two best nodes for the input ``T`` (float64), the best's distance, and the cell whose
+        position centre is nearest the input (where a node inserted for it goes)."""
+        t = self.tree
+        if t.active:
+            best = np.array([-1.0, -1.0, math.inf, math.inf])
+            tree_search(T, *nodes, alpha, t.A, t.maxnorm, t.lo, t.hi, t.lstart, t.snode, t.keys, t.dirty, t.dkeys,  # type: ignore[call-arg]
+                        t.n_dirty, t.depth, best)  # fmt: skip
+            b, s, dist = int(best[0]), int(best[1]), float(best[2])
+        else:
+            b, s, dist = search_cells(T, *nodes, alpha, self.centres, self.radii, self.head, self.nxt,  # type: ignore[call-arg]
+                                      self.cell_of, self.n_cells, self.n)  # fmt: skip
+        return b, s, dist, int(nearest_cell(T, self.centres, self.n_cells))
+
+    def keep_tree(self, nodes: tuple, alpha: np.ndarray) -> bool:
+        """Build the node tree where it is due (the first time at :data:`TREE_FROM` nodes, in a map
+        that is not reserved; again at its dirty list's limit or, for projected keys, when the
+        map has doubled: :meth:`NodeTree.needs_build`); True if it was built."""
+        t = self.tree
+        if (t.active and t.needs_build(self.n)) or (not t.active and self.n >= self.tree_from and self.meta[2] < 0):
+            t.build(nodes, alpha, self.n)
+            self._set_due()
+            return True
+        return False
 
     # -- persistence -------------------------------------------------------------------------
     def state(self, n: int) -> dict[str, np.ndarray]:
@@ -193,7 +240,8 @@ class CellIndex:
         self.cell_of = np.zeros(node_capacity, np.int32)
         self.nxt = np.full(node_capacity, -1, np.int32)
         self.cell_of[:n], self.nxt[:n] = arrays["cell_of"], arrays["cell_next"]
-        self.n, self.proj = n, Projection(self.dim, node_capacity)  # derived: computed when needed
+        self.n, self.tree = n, NodeTree(self.dim, self.blocks, node_capacity)  # derived: built when needed
+        self._set_due()
         self.n_cells = 0
         self._alloc_cells(cap)
         self.n_cells = k

@@ -1,0 +1,172 @@
+"""One input of Algorithm 2 (:class:`Inputs`, a base of :class:`~mapreplay.memory.gwr.GWRReplay`):
+one compiled call (:func:`~mapreplay.memory.map.step.step`) where no structure has to grow, and
+the same steps in Python, from that call's search, where one does (a growth of the node table, the
+search cells, the edge records, the temporal arena or the transition index; a reserved map
+emptying a search cell; a BMU with more neighbours than the kernel's scratch holds). Both make
+the same map, bit for bit."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from mapreplay.memory.map.adapt import adapt
+from mapreplay.memory.map.chains import Chain
+from mapreplay.memory.map.search.cells import nearest_cell
+from mapreplay.memory.map.search.distance import next_context
+from mapreplay.memory.map.step import AUTHORS, BRUTE, H_T, MAX_AGE, PHI, STRICT, A_T, step
+from mapreplay.memory.map.storage import NodeStorage
+
+_NO_TRANSITIONS = np.zeros(0, np.int32)  # uniform-node keeps no transition index
+SCRATCH = 256  # the kernel's scratch: a BMU's neighbours, and the other ends of its pruned edges
+
+
+class Inputs(NodeStorage):
+    """The map's input path; the map sets ``params``, ``K``, ``_authors`` and the tables."""
+
+    params: dict[str, Any]
+    K: int
+    state_dim: int
+    _authors: bool
+    _brute_below: int
+    last_bmus: tuple[int, int, float]
+
+    def _setup_inputs(self) -> None:
+        p, f32 = self.params, np.float32
+        self._consts = np.zeros(7)
+        self._consts[[STRICT, AUTHORS, PHI, MAX_AGE]] = (
+            p["strict_habituation"], self._authors, p["phi"], p["max_edge_age"],
+        )  # fmt: skip
+        self._consts32 = np.array([p["eps_b"], p["eps_n"], p["tau_b"] * p["kappa"], p["tau_b"],
+                                   p["tau_n"] * p["kappa"], p["tau_n"], p["phi"], p["beta"]], f32)  # fmt: skip
+        self._scratch = np.zeros(SCRATCH, np.int64)
+        self._no_action = np.zeros(self.action_dim, np.float32)
+        self._args: tuple | None = None
+
+    action_dim: int
+
+    # the thresholds, as the kernel reads them (the coverage memory lowers a_T as it merges)
+    a_T = property(lambda self: float(self._consts[A_T]), lambda self, v: self._consts.__setitem__(A_T, v))
+    h_T = property(lambda self: float(self._consts[H_T]), lambda self, v: self._consts.__setitem__(H_T, v))
+
+    def _kernel_args(self) -> tuple:
+        """Every table as :func:`step` takes it, kept until a table is replaced (a growth, a
+        removal, a build of the node tree: each sets ``_args`` to None)."""
+        nodes, c, t, nb, T, S = self.nodes, self.cells, self.cells.tree, self.neighbours, self.temporal, self.sampler
+        w, ctx32, ctx16, half = self._nodes()
+        self._args = (
+            (w, ctx32, ctx16, half, nodes.h, nodes.done),
+            self._counts,
+            self.alpha,
+            (c.centres, c.radii, c.head, c.nxt, c.count, c.moves, c.cell_of, c.meta),
+            t.args(),
+            (nb.head, nb.ends, nb.nxt, nb.age, nb.meta, -1 if nb.max_records is None else nb.max_records),
+            (T.start, T.deg, T.cap, T.nbr, T.meta, T.data["count"], T.data["action"], T.data["reward"]),
+            (S.src_list, S.trans_src if S.per_transition else _NO_TRANSITIONS, S.meta),
+            self._scratch,
+        )
+        return self._args
+
+    def _input(self, x: np.ndarray, ch: Chain, link: tuple[np.ndarray, float, float] | None) -> None:
+        args = self._args or self._kernel_args()
+        self._consts[BRUTE] = self._counts[0] < self._brute_below
+        if link is None:
+            status, b, s, dist, node = step(x, ch.context, False, self._no_action, 0.0, 0.0, ch.prev, self._consts,
+                                            self._consts32, *args)  # fmt: skip
+        else:
+            status, b, s, dist, node = step(x, ch.context, True, link[0], link[1], link[2], ch.prev, self._consts,
+                                            self._consts32, *args)  # fmt: skip
+        self.last_bmus = (b, s, dist)  # (what learn() callers read)
+        if status:
+            self._input_python(x, ch, link, b, s, dist)
+            self._args = None
+        else:
+            ch.prev = node
+            if self._scratch[0] and self.params["remove_isolated_nodes"]:
+                self._remove_lone(self._scratch[1 : 1 + self._scratch[0]].tolist())
+        due = self.cells.due
+        if self._counts[0] >= due[0] or self.cells.tree.meta[0] >= due[1]:
+            if self.cells.keep_tree(self._nodes(), self.alpha):
+                self._args = None
+
+    def _remove_lone(self, partners: list[int]) -> None:
+        """Line 14's last part: the nodes left without neighbourhood edges go (descending: a
+        swap never moves one still to remove)."""
+        lone = {j for j in partners if self.neighbours.degree(j) == 0}
+        for j in sorted(lone, reverse=True):
+            self._remove_node(j)
+
+    def _input_python(self, x: np.ndarray, ch: Chain, link: tuple[np.ndarray, float, float] | None,
+                      b: int, s: int, dist_b: float) -> None:  # fmt: skip
+        """Algorithm 2 after line 5 (the search gave b, s and b's distance), in Python."""
+        C = ch.context
+        target = np.concatenate([x[None], C])  # (K+1, d): what w_j, c_{j,1..K} are measured against
+        activation = math.exp(-dist_b)  # a_b = exp(-dist)
+        h_b = float(self.nodes.h[b])
+        habituated = h_b < self.h_T if self.params["strict_habituation"] else h_b <= self.h_T
+        done = link[2] if link is not None else 0.0
+        insert = activation < self.a_T and habituated  # line 6
+        if insert:
+            cell = int(nearest_cell(target.astype(np.float64), self.cells.centres, self.cells.n_cells))  # type: ignore[call-arg]
+            node = self._new_node(x, C, done, cell)  # line 7: w_r = x, d_r = d_t (Eq. 2)
+            if self._authors:  # their code: r gets no edge, and the edge b - s is made, not dropped
+                self.neighbours.connect(b, s)
+            else:
+                self.neighbours.connect(node, b)  # line 8
+                self.neighbours.connect(node, s)
+                self.neighbours.disconnect(b, s)
+        else:
+            node = b
+            if self._authors:  # their code: line 11 removes the edge b - s
+                self.neighbours.disconnect(b, s)
+            else:
+                self.neighbours.connect(b, s)  # line 11: create or reset (age 0)
+            self._adapt(b, target)  # lines 12 and 15
+            if link is not None:  # line 13, Eq. 1: d_b <- phi * d_t + (1 - phi) * d_b
+                phi = self.params["phi"]
+                self.nodes.done[b] = phi * done + (1.0 - phi) * self.nodes.done[b]
+        if link is not None and ch.prev >= 0:
+            self._link(ch.prev, node, link[0], link[1])  # lines 9c / 13, Eqs. 3-5
+        self._update_context(ch, node)  # line 17
+        ch.prev = node
+        if not insert and self._authors:  # their code: each neighbour update removed its edge
+            self.neighbours.disconnect_all(b)
+        elif not insert:  # line 14: age b's edges, drop old ones, then (optionally) lone nodes
+            partners = self.neighbours.age_and_prune(b, self.params["max_edge_age"])
+            if self.params["remove_isolated_nodes"] and partners:
+                self._remove_lone(partners)
+
+    def _adapt(self, b: int, target: np.ndarray) -> None:
+        """Move the BMU and its neighbours toward the input, then habituate them (lines 12, 15:
+        :mod:`~mapreplay.memory.map.adapt`, float32 as numpy computes it)."""
+        nbrs = self.neighbours.neighbours(b)
+        nodes = self._nodes()
+        adapt(b, nbrs, target, *nodes, self.nodes.h, *self._consts32[:6])  # type: ignore[call-arg]
+        self.cells.moved(np.append(nbrs, b), nodes, self.alpha)  # the search's bounds cover them again
+
+    def _link(self, p: int, j: int, action: np.ndarray, reward: float) -> None:
+        """Temporal edge ``p -> j``: Eq. 3 ``T^C += 1``; Eqs. 4-5 average action and reward
+        (the first time they are set to ``a_t``, ``r_t``)."""
+        T = self.temporal
+        first = T.deg[p] == 0  # p had no outgoing edge: it becomes a source
+        slot = T.find(p, j)
+        if slot < 0:
+            T.append(p, j, count=1, action=action, reward=reward)  # T^A(1) = a_t, T^R(1) = r_t
+        else:
+            phi = np.float32(self.params["phi"])
+            T.data["count"][slot] += 1  # Eq. 3
+            acts = T.data["action"]
+            acts[slot] = phi * action + (1 - phi) * acts[slot]  # Eq. 4
+            T.data["reward"][slot] = phi * np.float32(reward) + (1 - phi) * T.data["reward"][slot]  # Eq. 5
+        self.sampler.linked(p, first)
+        self._n_trans += 1
+
+    def _update_context(self, ch: Chain, b: int) -> None:
+        """Global context for the next input (Gamma-GWR), from b's values after this step:
+        C_1 = beta * c_{b,1} + (1 - beta) * w_b;  C_k = beta * c_{b,k} + (1 - beta) * c_{b,k-1}."""
+        if self.K == 0:
+            return
+        ch.context = np.empty((self.K, self.state_dim), np.float32)
+        next_context(*self._nodes(), b, self._consts32[7], ch.context)  # type: ignore[call-arg]
