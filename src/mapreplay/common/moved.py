@@ -34,7 +34,7 @@ MOVED = {
     "mapreplay.show": "mapreplay.plots.show",
     **{f"mapreplay.memory.{m}": f"mapreplay.memory.map.{m}" for m in (
         "search", "adapt", "neighbours", "edges", "nodes", "chains", "samplers", "params", "variant", "gwr_file")},
-    "mapreplay.memory.projection": "mapreplay.memory.map.search.projection",
+    "mapreplay.memory.projection": "mapreplay.memory.map.search.nodetree",  # (the projections: the node tree)
     "mapreplay.memory.distance": "mapreplay.memory.map.search.distance",
 }  # fmt: skip
 

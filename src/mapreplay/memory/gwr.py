@@ -101,6 +101,8 @@ class GWRReplay(Inputs):
         self.gwr_params = GWRParams(**self.params)  # the same values, checked once above
         p = self.params
         self._ctx_dtype = np.dtype(p["context_dtype"])
+        half = self._ctx_dtype == np.float16
+        self._state_limit = (FLOAT16_STATE_LIMIT, F16_WHY) if half else (MAP_VALUE_LIMIT, MAP_WHY)
         self._authors = p["variant"] == "authors-code"
         self._setup_inputs()  # the compiled input's constants (memory/map/inputs.py)
         self.a_T, self.h_T = p["activation_threshold"], p["habituation_threshold"]
@@ -158,10 +160,7 @@ class GWRReplay(Inputs):
         ``variant="authors-code"`` that state is learned from the authors' "reset row" instead
         (done 0; linked from the final state with action 0, reward 0 unless it terminated).
         """
-        if self._ctx_dtype == np.float16:
-            lim, why = FLOAT16_STATE_LIMIT, F16_WHY
-        else:
-            lim, why = MAP_VALUE_LIMIT, MAP_WHY
+        lim, why = self._state_limit
         s = check_vector("state", state, self.state_dim, lim, why)
         a = check_vector("action", action, self.action_dim, MAP_VALUE_LIMIT, MAP_WHY)
         s2 = check_vector("next_state", next_state, self.state_dim, lim, why)

@@ -23,6 +23,18 @@ _NO_TRANSITIONS = np.zeros(0, np.int32)  # uniform-node keeps no transition inde
 SCRATCH = 256  # the kernel's scratch: a BMU's neighbours, and the other ends of its pruned edges
 
 
+def entry_point(call: tuple) -> Any:
+    """:func:`step` compiled for the types of ``call``, called without the dispatcher's typing of
+    every argument (5 of the 10 microseconds a call costs with ~50 arrays); the dispatcher itself
+    where numba offers no such entry. Every later call passes the same tables (``_args``, typed
+    again whenever one is replaced) and the same kinds of the rest (float32 C-contiguous vectors,
+    Python floats and ints), so their types are the same."""
+    try:
+        return step.overloads[tuple(step.typeof_pyval(a) for a in call)].entry_point
+    except (AttributeError, KeyError, TypeError):
+        return step
+
+
 class Inputs(NodeStorage):
     """The map's input path; the map sets ``params``, ``K``, ``_authors`` and the tables."""
 
@@ -44,6 +56,8 @@ class Inputs(NodeStorage):
         self._scratch = np.zeros(SCRATCH, np.int64)
         self._no_action = np.zeros(self.action_dim, np.float32)
         self._args: tuple | None = None
+        self._step: Any = None  # step's compiled entry point for the tables' types (see _input)
+        self._remove_isolated = bool(p["remove_isolated_nodes"])
 
     action_dim: int
 
@@ -54,6 +68,8 @@ class Inputs(NodeStorage):
     def _kernel_args(self) -> tuple:
         """Every table as :func:`step` takes it, kept until a table is replaced (a growth, a
         removal, a build of the node tree: each sets ``_args`` to None)."""
+        if self._args is not None:
+            return self._args
         nodes, c, t, nb, T, S = self.nodes, self.cells, self.cells.tree, self.neighbours, self.temporal, self.sampler
         w, ctx32, ctx16, half = self._nodes()
         self._args = (
@@ -67,29 +83,33 @@ class Inputs(NodeStorage):
             (S.src_list, S.trans_src if S.per_transition else _NO_TRANSITIONS, S.meta),
             self._scratch,
         )
+        self._step = None
         return self._args
 
     def _input(self, x: np.ndarray, ch: Chain, link: tuple[np.ndarray, float, float] | None) -> None:
         args = self._args or self._kernel_args()
-        self._consts[BRUTE] = self._counts[0] < self._brute_below
+        if self._brute_below:
+            self._consts[BRUTE] = self._counts[0] < self._brute_below
         if link is None:
-            status, b, s, dist, node = step(x, ch.context, False, self._no_action, 0.0, 0.0, ch.prev, self._consts,
-                                            self._consts32, *args)  # fmt: skip
+            call = (x, ch.context, False, self._no_action, 0.0, 0.0, ch.prev, self._consts, self._consts32, *args)
         else:
-            status, b, s, dist, node = step(x, ch.context, True, link[0], link[1], link[2], ch.prev, self._consts,
-                                            self._consts32, *args)  # fmt: skip
+            call = (x, ch.context, True, link[0], link[1], link[2], ch.prev, self._consts, self._consts32, *args)
+        if self._step is None:  # the first call with these tables: numba picks (or compiles) the kernel
+            status, b, s, dist, node, due = step(*call)
+            self._step = entry_point(call)
+        else:  # later ones skip the dispatcher's typing of ~50 arguments: the types are the same
+            status, b, s, dist, node, due = self._step(*call)
         self.last_bmus = (b, s, dist)  # (what learn() callers read)
         if status:
             self._input_python(x, ch, link, b, s, dist)
             self._args = None
+            due = True
         else:
             ch.prev = node
-            if self._scratch[0] and self.params["remove_isolated_nodes"]:
+            if self._remove_isolated and self._scratch[0]:
                 self._remove_lone(self._scratch[1 : 1 + self._scratch[0]].tolist())
-        due = self.cells.due
-        if self._counts[0] >= due[0] or self.cells.tree.meta[0] >= due[1]:
-            if self.cells.keep_tree(self._nodes(), self.alpha):
-                self._args = None
+        if due and self.cells.keep_tree(self._nodes(), self.alpha):
+            self._args = None
 
     def _remove_lone(self, partners: list[int]) -> None:
         """Line 14's last part: the nodes left without neighbourhood edges go (descending: a

@@ -34,8 +34,11 @@ from mapreplay.memory.map.samplers import link_source
 from mapreplay.memory.map.search.cells import MIN_SPLIT, link, nearest_cell, search_cells, split
 from mapreplay.memory.map.search.cells import moved as cells_moved
 from mapreplay.memory.map.search.distance import brute_force, next_context
-from mapreplay.memory.map.search.tree import add_dirty, tree_search
-from mapreplay.memory.map.search.tree import moved as tree_moved
+from mapreplay.memory.map.search.nodetree import DIRTY, DIRTY_AT, NODES_AT, POOR, SEARCHES, WINDOW
+from mapreplay.memory.map.search.index import POOR_CELLS
+from mapreplay.memory.map.search.tree import tree_search
+from mapreplay.memory.map.search.treeops import add_dirty
+from mapreplay.memory.map.search.treeops import moved as tree_moved
 
 DONE, SLOW = 0, 1
 # consts (float64): a_T, h_T, strict (0/1), authors (0/1), phi, max_age, brute (0/1)
@@ -65,9 +68,13 @@ def bmus(T, w, ctx32, ctx16, half, alpha, n, brute, cells, tree):
     if len(spos):
         best = np.array([-1.0, -1.0, math.inf, math.inf])
         tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, snode, keys, dirty, dkeys,
-                    tmeta[0], depth, best)  # fmt: skip
+                    tmeta[DIRTY], depth, best)  # fmt: skip
         return int(best[0]), int(best[1]), best[2]
-    return search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, cell_of, cmeta[0], n)
+    b, s, dist, opened = search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, cell_of,
+                                      cmeta[0], n)  # fmt: skip
+    tmeta[SEARCHES] += 1  # (whether the cells prune little: NodeTree.due)
+    tmeta[POOR] += opened > cmeta[0] // POOR_CELLS
+    return b, s, dist
 
 
 @numba.njit(cache=True)
@@ -84,7 +91,7 @@ def _fits(insert, b, s, prev, has_link, T, n, cap_nodes, authors, cells, tree, n
         j = n  # the new node
         if n == cap_nodes:
             return False, cell
-        if len(tree[6]) and tree[10][0] == len(tree[8]):
+        if len(tree[6]) and tree[10][DIRTY] == len(tree[8]):
             return False, cell
         cell = nearest_cell(T, centres, cmeta[0])
         if count[cell] + 1 > max(MIN_SPLIT, isqrt(n + 1) // 2):  # it will split: a free cell?
@@ -120,8 +127,8 @@ def step(x, C, has_link, action, reward, done, prev, consts, consts32, nodes, co
          temporal, sampler, scratch):  # fmt: skip
     """Input ``x`` (float32) with the chain's context ``C`` (float32, replaced by the next input's)
     and, if ``has_link``, the transition's action, reward and done, linked from node ``prev``
-    (-1: none). Returns (status, b, s, dist_b, node): ``node`` is the chain's BMU now (the node
-    inserted, or b); ``scratch[0]`` is the number of edges pruned from b, their other ends listed
+    (-1: none). Returns (status, b, s, dist_b, node, due): ``node`` is the chain's BMU now (the node
+    inserted, or b), ``due`` whether the node tree may need building (NodeTree.due); ``scratch[0]`` is the number of edges pruned from b, their other ends listed
     after it (``scratch`` also holds b's neighbours on the way: an update of a node with more
     neighbours than it holds goes the Python way)."""
     w, ctx32, ctx16, half, h, done_est = nodes
@@ -145,7 +152,7 @@ def step(x, C, has_link, action, reward, done, prev, consts, consts32, nodes, co
     room = scratch[1:]
     ok, cell = _fits(insert, b, s, prev, has_link, T, n, len(h), authors, cells, tree, nb, temporal, sampler, room)
     if not ok:
-        return SLOW, b, s, dist, -1
+        return SLOW, b, s, dist, -1, False
     dn = done if has_link else 0.0
     if insert:  # line 7: w_r = x, c_r = C, h_r = 1, d_r = d_t (Eq. 2)
         node = n
@@ -161,7 +168,7 @@ def step(x, C, has_link, action, reward, done, prev, consts, consts32, nodes, co
         counts[0] = n + 1
         cmeta[1] = n + 1
         if len(spos):
-            add_dirty(node, w, ctx32, ctx16, half, alpha, A, maxnorm, spos, dirty, dkeys, tmeta)
+            add_dirty(node, w, ctx32, ctx16, half, A, maxnorm, spos, dirty, dkeys, tmeta)
         link(node, cell, w, ctx32, ctx16, half, centres, radii, head, nxt, count, cell_of)
         if count[cell] > max(MIN_SPLIT, isqrt(n + 1) // 2):
             new = cmeta[0]
@@ -197,7 +204,7 @@ def step(x, C, has_link, action, reward, done, prev, consts, consts32, nodes, co
         room[m] = b
         js = room[: m + 1]
         if len(spos):
-            tree_moved(js, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, spos, keys, dkeys)
+            tree_moved(js, w, ctx32, ctx16, half, A, maxnorm, lo, hi, lstart, spos, keys, dkeys)
         cells_moved(js, w, ctx32, ctx16, half, centres, radii, head, nxt, count, moves, cell_of)
         if has_link:  # line 13, Eq. 1: d_b <- phi d_t + (1 - phi) d_b, as numpy rounds it
             phi = consts[PHI]
@@ -223,4 +230,9 @@ def step(x, C, has_link, action, reward, done, prev, consts, consts32, nodes, co
             unlink_all(nb_head, ends, nb_nxt, nb_meta, b)
         else:  # line 14: age b's edges, drop old ones (their other ends go to out)
             scratch[0] = age_and_prune_edges(nb_head, ends, nb_nxt, age, nb_meta, b, int(consts[MAX_AGE]), room)
-    return DONE, b, s, dist, node
+    n = counts[0]
+    if len(spos):  # the node tree to build again (NodeTree.due)
+        due = tmeta[DIRTY] >= tmeta[DIRTY_AT] or n >= tmeta[NODES_AT]
+    else:
+        due = n >= tmeta[NODES_AT] and tmeta[SEARCHES] >= WINDOW
+    return DONE, b, s, dist, node, due

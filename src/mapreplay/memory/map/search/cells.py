@@ -80,7 +80,8 @@ def nearest_cell(T, centres, n_cells):
 
 @numba.njit(cache=True)
 def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, cell_of, n_cells, n):
-    """See the module docstring. Returns (b, s, dist_b). Every cell's position bound (d operations
+    """See the module docstring. Returns (b, s, dist_b, how many cells stayed open after the
+    first). Every cell's position bound (d operations
     a cell); the cell of lowest bound is measured, of equal bounds the one whose centre is nearest
     (on HalfCheetah's states many cells' bounds are 0, and the lowest-indexed of them left a second
     best 3.7 times the final one); then the cells whose bound does not exceed the second best, in
@@ -114,7 +115,7 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, cel
         for j in range(n):
             if cell_of[j] != first and lb0[cell_of[j]] <= best[3]:
                 consider(j, T, w, ctx32, ctx16, half, alpha, best)
-        return int(best[0]), int(best[1]), best[2]
+        return int(best[0]), int(best[1]), best[2], m
     for c in todo[:m][np.argsort(lb0[todo[:m]])]:
         if lb0[c] > best[3]:
             break  # the second best only falls: every later cell's bound is at least as large
@@ -123,7 +124,7 @@ def search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, cel
             if lb > best[3]:
                 continue
         visit_cell(c, T, w, ctx32, ctx16, half, alpha, head, nxt, best)
-    return int(best[0]), int(best[1]), best[2]
+    return int(best[0]), int(best[1]), best[2], m
 
 
 @numba.njit(cache=True)

@@ -12,11 +12,13 @@ import numpy as np
 
 from mapreplay.memory.base import grown
 from mapreplay.memory.map.search.cells import MIN_SPLIT, cover, link, moved, nearest_cell, search_cells, split
-from mapreplay.memory.map.search.nodetree import NodeTree, dirty_limit
-from mapreplay.memory.map.search.tree import add_dirty, removed, tree_search
-from mapreplay.memory.map.search.tree import moved as tree_moved
+from mapreplay.memory.map.search.nodetree import NEVER, POOR, SEARCHES, NodeTree
+from mapreplay.memory.map.search.tree import tree_search
+from mapreplay.memory.map.search.treeops import add_dirty, removed
+from mapreplay.memory.map.search.treeops import moved as tree_moved
 
-TREE_FROM = 1024  # nodes from which a map that is not reserved is searched through its node tree
+TREE_FROM = 1024  # nodes from which a map that is not reserved may be searched through its node tree
+POOR_CELLS = 16  # a cell search prunes little when more than 1/16 of the cells stay open
 
 # stand-ins for the context table a map does not have (float32 or float16): the kernels take both
 _NO_F32 = np.zeros((1, 1, 1), np.float32)
@@ -39,8 +41,7 @@ class CellIndex:
         self.meta = np.array([1, 0, -1], np.int64)  # cells in use, nodes, max_cells (-1: none)
         self.tree = NodeTree(dim, blocks, node_capacity)
         self._tree_from = TREE_FROM
-        self.due = np.zeros(2)  # nodes, dirty nodes at which keep_tree has work to do
-        self._set_due()
+        self.tree.watch(TREE_FROM)
         self._alloc_cells(cell_capacity)
 
     n_cells = property(lambda self: int(self.meta[0]), lambda self, v: self.meta.__setitem__(0, v))
@@ -54,14 +55,7 @@ class CellIndex:
     @tree_from.setter
     def tree_from(self, value: int) -> None:
         self._tree_from = value
-        self._set_due()
-
-    def _set_due(self) -> None:
-        t = self.tree
-        if not t.active:
-            self.due[:] = (self._tree_from if self.meta[2] < 0 else math.inf), math.inf
-        else:
-            self.due[:] = (2 * t.n_at if t.projected else math.inf), dirty_limit(t.n_at_build)
+        self.tree.watch(value if self.meta[2] < 0 else NEVER)
 
     @property
     def max_cells(self) -> int | None:
@@ -104,7 +98,7 @@ class CellIndex:
         if capacity != len(self.head):
             self._alloc_cells(capacity)
         self.meta[2] = capacity
-        self._set_due()
+        self.tree.watch(NEVER)  # fixed bytes: no tree
 
     def _reserve_cell(self, splitting: int = -1, nodes: tuple = ()) -> int:
         """A cell for splitting cell ``splitting``: a new one; at :attr:`max_cells`, the cell
@@ -147,8 +141,7 @@ class CellIndex:
         if tree.active:
             if tree.n_dirty == len(tree.dirty):
                 tree.build(nodes, alpha, n - 1)  # (j is not in it yet: it joins the dirty list)
-                self._set_due()
-            add_dirty(j, *nodes, alpha, tree.A, tree.maxnorm, tree.spos, tree.dirty, tree.dkeys, tree.meta)  # type: ignore[call-arg]
+            add_dirty(j, *nodes, tree.A, tree.maxnorm, tree.spos, tree.dirty, tree.dkeys, tree.meta)  # type: ignore[call-arg]
         link(j, c, *nodes, self.centres, self.radii, self.head, self.nxt, self.count, self.cell_of)  # type: ignore[call-arg]
         if self.count[c] > max(MIN_SPLIT, math.isqrt(n) // 2) and (new := self._reserve_cell(c, nodes)) >= 0:
             split(c, new, *nodes, alpha, self.centres, self.radii, self.head, self.nxt, self.count,  # type: ignore[call-arg]
@@ -160,7 +153,7 @@ class CellIndex:
         moved as often as it has members is re-measured; the tree's keys and boxes follow."""
         t = self.tree
         if t.active:
-            tree_moved(js, *nodes, alpha, t.A, t.maxnorm, t.lo, t.hi, t.lstart, t.spos, t.keys, t.dkeys)  # type: ignore[call-arg]
+            tree_moved(js, *nodes, t.A, t.maxnorm, t.lo, t.hi, t.lstart, t.spos, t.keys, t.dkeys)  # type: ignore[call-arg]
         moved(js, *nodes, self.centres, self.radii, self.head, self.nxt, self.count, self.moves,  # type: ignore[call-arg]
               self.cell_of)  # fmt: skip
 
@@ -196,18 +189,19 @@ class CellIndex:
                         t.n_dirty, t.depth, best)  # fmt: skip
             b, s, dist = int(best[0]), int(best[1]), float(best[2])
         else:
-            b, s, dist = search_cells(T, *nodes, alpha, self.centres, self.radii, self.head, self.nxt,  # type: ignore[call-arg]
-                                      self.cell_of, self.n_cells, self.n)  # fmt: skip
+            b, s, dist, opened = search_cells(T, *nodes, alpha, self.centres, self.radii, self.head, self.nxt,  # type: ignore[call-arg]
+                                              self.cell_of, self.n_cells, self.n)  # fmt: skip
+            t.meta[SEARCHES] += 1
+            t.meta[POOR] += opened > self.n_cells // POOR_CELLS
         return b, s, dist, int(nearest_cell(T, self.centres, self.n_cells))
 
     def keep_tree(self, nodes: tuple, alpha: np.ndarray) -> bool:
-        """Build the node tree where it is due (the first time at :data:`TREE_FROM` nodes, in a map
-        that is not reserved; again at its dirty list's limit or, for projected keys, when the
-        map has doubled: :meth:`NodeTree.needs_build`); True if it was built."""
+        """Build the node tree where it is due (:meth:`NodeTree.due`: in a map that is not reserved,
+        from :data:`TREE_FROM` nodes, once its cells are seen to prune little; again at its dirty
+        list's limit or, for projected keys, when the map has doubled); True if it was built."""
         t = self.tree
-        if (t.active and t.needs_build(self.n)) or (not t.active and self.n >= self.tree_from and self.meta[2] < 0):
+        if t.due(self.n):
             t.build(nodes, alpha, self.n)
-            self._set_due()
             return True
         return False
 
@@ -241,7 +235,7 @@ class CellIndex:
         self.nxt = np.full(node_capacity, -1, np.int32)
         self.cell_of[:n], self.nxt[:n] = arrays["cell_of"], arrays["cell_next"]
         self.n, self.tree = n, NodeTree(self.dim, self.blocks, node_capacity)  # derived: built when needed
-        self._set_due()
+        self.tree.watch(self._tree_from)
         self.n_cells = 0
         self._alloc_cells(cap)
         self.n_cells = k

@@ -1,7 +1,8 @@
 """The node tree's state (:class:`NodeTree`): the key's kind, the directions of projected keys,
-the tree's boxes and slots, and the dirty list. The kernels, and why the search through it is
-exact, are in :mod:`~mapreplay.memory.map.search.tree`. Derived data: never saved, built when
-the map first needs it (and after a load)."""
+the boxes, slots and bytes of the tree, the dirty list, and when to build it. The kernels, and
+why the search through it is exact, are in :mod:`~mapreplay.memory.map.search.tree` and
+:mod:`~mapreplay.memory.map.search.treeops`. Derived data: never saved; a map builds it once its
+cells are seen to prune little (and a loaded map, when it sees that again)."""
 
 from __future__ import annotations
 
@@ -9,36 +10,46 @@ import math
 
 import numpy as np
 
-from mapreplay.memory.map.search.tree import LEAF, build, project_node, project_nodes
+from mapreplay.memory.map.search.tree import key_of
+from mapreplay.memory.map.search.treeops import LEAF, build, keys_of
 
-POSITION_KEYS = 8  # up to this d the key is the position itself; beyond, projected
-COMPONENTS = 8  # k: a projected key's length
+POSITION_KEYS = 8  # up to this d a key is made of its blocks themselves; beyond, projected
+COMPONENTS = 8  # a projected block's coordinates in a key
+KEY_BLOCKS = 2  # the blocks in a key: the position and the first context
 SAMPLE = 2000  # nodes the projection's directions are computed from
-DIRTY_MIN = 256  # the dirty list's length at which the tree is built again, at least...
+NEVER = 2**62
+# meta's entries: dirty nodes; the dirty list's length at which the tree is built again; the
+# nodes at which it is (projected keys: the map has doubled); cell searches and poor ones seen
+DIRTY, DIRTY_AT, NODES_AT, SEARCHES, POOR = range(5)
+WINDOW = 256  # cell searches between two looks at whether the cells prune little
+POOR_SHARE = 8  # ...they do when more than 1/8 of those opened more than 1/16 of the cells
 
 
 def dirty_limit(n: int) -> int:
-    """...and at most 2048, about 4 sqrt(n) between: a search reads every dirty node, a build
-    costs O(n log n), so the two balance near sqrt(n) (measured on the four tasks' streams)."""
-    return min(2048, max(DIRTY_MIN, 4 * math.isqrt(max(n, 1))))
+    """The dirty list's length that makes the tree be built again: 6 sqrt(n), from 256 to 2048
+    (a search reads every dirty node, contiguously; a build costs O(n log n))."""
+    return min(2048, max(256, 6 * math.isqrt(max(n, 1))))
 
 
 class NodeTree:
-    """The tree of a map of ``dim``-vectors with ``blocks`` = K + 1 blocks; empty (``active``
+    """The node tree of a map of ``dim``-vectors with ``blocks`` = K + 1 blocks; empty (``active``
     False) until :meth:`build` is first called.
 
-    Per node: its slot ``snode`` and ``spos`` (int32 each) and, for projected keys, the key
-    (``k`` float32); per leaf about 1/12 of a box of ``2 k`` float32 (two boxes per leaf, counting
-    the inner tree nodes). At d = 4 that is 8 + at most 2 * 2 * 4 * 4 / 12 = 13.3 bytes a node."""
+    Per node: its slot, both ways (``snode``, ``spos``: int32 each) and, for projected keys, the key
+    (``k`` float32); per leaf of 12 to 23 nodes, two boxes of ``2 k`` float32 (its own and, on
+    average, an inner one). At d = 4: 8 bytes, and at most 2 * 32 / 12 = 5.3 bytes of boxes (3.8
+    with leaves of 17): under the position's own 16 bytes a node."""
 
     def __init__(self, dim: int, blocks: int, node_capacity: int):
         self.dim, self.blocks = dim, blocks
         self.projected = dim > POSITION_KEYS
-        self.k = min(COMPONENTS, dim * blocks) if self.projected else dim
+        self.B = min(KEY_BLOCKS, blocks)  # the blocks in a key
+        self.kc = min(COMPONENTS, dim) if self.projected else dim  # a block's coordinates in a key
+        self.k = self.B * self.kc
         self.n_at = 0  # nodes when the directions were computed (0: never)
-        self.n_at_build = 0  # nodes at the last build
-        self.A = np.zeros((0, dim * blocks), np.float64)
-        self.maxnorm = np.zeros(1, np.float64)
+        self.n_built = 0  # nodes at the last build
+        self.A = np.zeros((self.B, self.kc if self.projected else 0, dim), np.float64)
+        self.maxnorm = np.zeros(self.B, np.float64)
         self.depth = 0
         self.lo = self.hi = np.zeros((1, self.k), np.float32)
         self.lstart = np.zeros(2, np.int64)
@@ -47,7 +58,7 @@ class NodeTree:
         self.keys = np.zeros((0, self.k), np.float32)
         self.dirty = np.zeros(0, np.int64)
         self.dkeys = np.zeros((0, self.k), np.float32)
-        self.meta = np.zeros(1, np.int64)  # the dirty list's length
+        self.meta = np.array([0, NEVER, NEVER, 0, 0], np.int64)
         self.builds = 0
         self._capacity = node_capacity
 
@@ -57,7 +68,7 @@ class NodeTree:
 
     @property
     def n_dirty(self) -> int:
-        return int(self.meta[0])
+        return int(self.meta[DIRTY])
 
     def _arrays(self) -> tuple[np.ndarray, ...]:
         return (self.A, self.maxnorm, self.lo, self.hi, self.lstart, self.snode, self.spos, self.keys,
@@ -68,39 +79,50 @@ class NodeTree:
         return sum(a.nbytes for a in self._arrays()) if self.active else 0
 
     def used_nbytes(self, n: int) -> int:
-        """Bytes of the first ``n`` nodes' slots and keys and of everything per tree (the rest of
+        """Bytes of the first ``n`` nodes' slots and keys, and of everything per tree (the rest of
         :attr:`nbytes` is unused capacity)."""
         if not self.active:
             return 0
-        fixed = sum(a.nbytes for a in self._arrays()) - self.snode.nbytes - self.spos.nbytes - self.keys.nbytes
-        return fixed + n * (8 + self.keys.itemsize * self.k * self.projected)
+        per_node = (self.snode, self.spos, self.keys)
+        fixed = sum(a.nbytes for a in self._arrays()) - sum(a.nbytes for a in per_node)
+        return fixed + n * sum(a.itemsize * (a.size // max(len(a), 1)) for a in per_node if len(a))
 
     def grow_nodes(self, capacity: int) -> None:
         self._capacity = capacity
         if self.active:
-            for name in ("snode", "spos"):
+            for name in ("snode", "spos", "keys"):
                 old = getattr(self, name)
-                new = np.full(capacity, -1, np.int32)
+                if name == "keys" and not self.projected:
+                    continue
+                new = np.full((capacity, *old.shape[1:]), -1 if old.dtype == np.int32 else 0, old.dtype)
                 new[: len(old)] = old
                 setattr(self, name, new)
-            if self.projected:
-                keys = np.zeros((capacity, self.k), np.float32)
-                keys[: len(self.keys)] = self.keys
-                self.keys = keys
 
     def args(self) -> tuple:
-        """What the kernels take, in their order: A, maxnorm, lo, hi, lstart, snode, spos, keys,
-        dirty, dkeys, meta, depth."""
+        """What the kernels take, in order: A, maxnorm, lo, hi, lstart, snode, spos, keys, dirty, dkeys,
+        meta, depth."""
         return (*self._arrays(), self.depth)
 
-    def needs_build(self, n: int) -> bool:
-        """At the dirty list's limit (set at the last build), or the map has doubled since the
-        projected keys' directions were computed."""
-        return self.active and (self.n_dirty >= dirty_limit(self.n_at_build) or (self.projected and n >= 2 * self.n_at))
+    def watch(self, nodes_from: int) -> None:
+        """An empty tree: the map looks at how its cells prune once it has ``nodes_from`` nodes."""
+        if not self.active:
+            self.meta[NODES_AT], self.meta[SEARCHES], self.meta[POOR] = nodes_from, 0, 0
+
+    def due(self, n: int) -> bool:
+        """Whether :meth:`build` should run now (an empty tree: the window of cell searches is
+        full, and more than a share of them pruned little; its counts start again)."""
+        meta = self.meta
+        if self.active:
+            return bool(meta[DIRTY] >= meta[DIRTY_AT] or n >= meta[NODES_AT])
+        if n < meta[NODES_AT] or meta[SEARCHES] < WINDOW:
+            return False
+        poor = meta[POOR] * POOR_SHARE > meta[SEARCHES]
+        meta[SEARCHES], meta[POOR] = 0, 0
+        return bool(poor)
 
     def build(self, nodes: tuple, alpha: np.ndarray, n: int) -> None:
-        """The tree over every node ``0..n-1`` (the directions too, if there are none or the map has
-        doubled since they were computed: any orthonormal rows keep the search exact)."""
+        """The tree over every node ``0..n-1`` (with new directions for projected keys, if there are
+        none or the map has doubled since: any orthonormal rows keep the search exact)."""
         w, ctx32, ctx16, half = nodes
         first = not self.active
         if first:
@@ -108,24 +130,23 @@ class NodeTree:
             self.snode = np.full(self._capacity, -1, np.int32)
             if self.projected:
                 self.keys = np.zeros((self._capacity, self.k), np.float32)
-        fresh = self.projected and (first or n >= 2 * self.n_at)
         ids = np.arange(n, dtype=np.int64)
         if not self.projected:
-            Y = w[:n].copy()  # (build reorders it)
-        elif fresh:
-            self.A = directions(nodes, alpha, n, self.k)
-            self.maxnorm = np.zeros(1, np.float64)
+            Y = np.zeros((n, self.k), np.float32)  # (build reorders it)
+            keys_of(n, w, ctx32, ctx16, half, self.A, self.maxnorm, Y)
+        elif first or n >= 2 * self.n_at:
+            self.A = directions(nodes, n, self.B, self.kc)
+            self.maxnorm = np.zeros(self.B, np.float64)
             Y = np.zeros((n, self.k), np.float32)
-            project_nodes(n, w, ctx32, ctx16, half, alpha, self.A, Y, self.maxnorm)
+            keys_of(n, w, ctx32, ctx16, half, self.A, self.maxnorm, Y)
+            self.n_at = max(n, 1)
         else:  # the keys as they are: the tree's slots, then the dirty list
-            Y = np.zeros((n, self.k), np.float32)
             slot = self.spos[:n]
             inside = slot >= 0
+            Y = np.zeros((n, self.k), np.float32)
             Y[inside] = self.keys[slot[inside]]
             Y[~inside] = self.dkeys[-2 - slot[~inside]]
-        if fresh or first:
-            self.n_at = max(n, 1)
-        self.depth = max(0, int(math.floor(math.log2(max(n, 1) / LEAF)))) if n >= LEAF else 0
+        self.depth = int(math.floor(math.log2(n / LEAF))) if n >= 2 * LEAF else 0
         L = 1 << self.depth
         if self.lo.shape[0] != 2 * L - 1:
             self.lo = np.zeros((2 * L - 1, self.k), np.float32)
@@ -135,17 +156,18 @@ class NodeTree:
         if len(self.dirty) < size:
             self.dirty = np.zeros(size, np.int64)
             self.dkeys = np.zeros((size, self.k), np.float32)
-        self.meta[0] = 0
-        self.n_at_build = n
-        build(ids, Y, self.depth, self.lo, self.hi, self.lstart, self.snode, self.spos, self.keys, self.projected)
+        self.meta[:] = 0, dirty_limit(n), 2 * self.n_at if self.projected else NEVER, 0, 0
+        self.n_built = n
+        weight = np.repeat(alpha[: self.B], self.kc)  # a coordinate's width counts times its block's alpha
+        build(ids, Y, self.depth, weight, self.lo, self.hi, self.lstart, self.snode, self.spos, self.keys)
         self.builds += 1
 
     def check(self, nodes: tuple, alpha: np.ndarray, n: int) -> bool:
-        """Every node ``0..n-1`` once in a slot (its key what it should be, inside every box on its
-        leaf's path) or in the dirty list, and ``maxnorm`` covers every projected node."""
+        """Every node ``0..n-1`` once in a slot (its key what it should be and inside every box on
+        its leaf's path) or in the dirty list (its key's copy what it should be), and ``maxnorm``
+        covers every projected key."""
         if not self.active:
             return True
-        w = nodes[0]
         seen = np.zeros(n, np.int64)
         L = 1 << self.depth
         for leaf in range(L):
@@ -171,31 +193,31 @@ class NodeTree:
             if j >= n or self.spos[j] != -2 - m:
                 return False
             seen[j] += 1
-            if self._key(nodes, alpha, j, self.dkeys[m] if self.projected else None) is None:
+            if self._key(nodes, alpha, j, self.dkeys[m]) is None:
                 return False
         return bool((seen == 1).all())
 
     def _key(self, nodes: tuple, alpha: np.ndarray, j: int, stored: np.ndarray | None) -> np.ndarray | None:
-        """Node j's key as it should be (None if the stored one differs, or ``maxnorm`` misses it)."""
-        if not self.projected:
-            return nodes[0][j]
+        """Node j's key as it should be (None if the stored copy differs, or ``maxnorm`` misses it)."""
         want = np.zeros(self.k, np.float32)
-        norm = project_node(j, *nodes, alpha, self.A, want)
-        if stored is None or not np.array_equal(stored, want) or norm > self.maxnorm[0]:
+        norm = self.maxnorm.copy()
+        key_of(j, *nodes, self.A, norm, want)
+        if (norm > self.maxnorm).any() or (stored is not None and not np.array_equal(stored, want)):
             return None
         return want
 
 
-def directions(nodes: tuple, alpha: np.ndarray, n: int, k: int) -> np.ndarray:
-    """``k`` orthonormal rows (float64): the top principal directions of the weighted values
-    ``z_j`` of an evenly spaced sample of at most :data:`SAMPLE` nodes (no random state)."""
+def directions(nodes: tuple, n: int, B: int, k: int) -> np.ndarray:
+    """For each of the first ``B`` blocks, ``k`` orthonormal rows (float64): the top principal
+    directions of that block's values in an evenly spaced sample of at most :data:`SAMPLE` nodes
+    (no random state)."""
     w, ctx32, ctx16, half = nodes
     pick = np.arange(0, n, max(1, -(-n // SAMPLE)))
-    blocks = [w[pick].astype(np.float64)]
     ctx = ctx16.view(np.float16) if half else ctx32
-    for b in range(1, len(alpha)):
-        blocks.append(ctx[pick, b - 1].astype(np.float64))
-    Z = np.concatenate([alpha[b] * blocks[b] for b in range(len(alpha))], axis=1)
-    Z -= Z.mean(axis=0)
-    _, vecs = np.linalg.eigh(Z.T @ Z)  # orthonormal columns, ascending eigenvalues
-    return np.ascontiguousarray(vecs[:, ::-1][:, :k].T)
+    out = np.zeros((B, k, w.shape[1]))
+    for b in range(B):
+        X = (w[pick] if b == 0 else ctx[pick, b - 1]).astype(np.float64)
+        X -= X.mean(axis=0)
+        _, vecs = np.linalg.eigh(X.T @ X)  # orthonormal columns, ascending eigenvalues
+        out[b] = vecs[:, ::-1][:, :k].T
+    return out
