@@ -86,7 +86,16 @@ class Inputs(NodeStorage):
         self._step = None
         return self._args
 
+    _python_only = False  # every input the Python way (tests compare the two)
+
     def _input(self, x: np.ndarray, ch: Chain, link: tuple[np.ndarray, float, float] | None) -> None:
+        if self._python_only:
+            b, s, dist = self._bmus(np.concatenate([x[None], ch.context]))
+            self.last_bmus = (b, s, dist)
+            self._input_python(x, ch, link, b, s, dist)
+            self._args = None
+            self.cells.keep_tree(self._nodes(), self.alpha)
+            return
         args = self._args or self._kernel_args()
         if self._brute_below:
             self._consts[BRUTE] = self._counts[0] < self._brute_below
@@ -164,7 +173,7 @@ class Inputs(NodeStorage):
         nbrs = self.neighbours.neighbours(b)
         nodes = self._nodes()
         adapt(b, nbrs, target, *nodes, self.nodes.h, *self._consts32[:6])  # type: ignore[call-arg]
-        self.cells.moved(np.append(nbrs, b), nodes, self.alpha)  # the search's bounds cover them again
+        self.cells.moved(np.append(nbrs, b), nodes)  # the search's bounds cover them again
 
     def _link(self, p: int, j: int, action: np.ndarray, reward: float) -> None:
         """Temporal edge ``p -> j``: Eq. 3 ``T^C += 1``; Eqs. 4-5 average action and reward

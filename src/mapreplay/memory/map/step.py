@@ -35,7 +35,7 @@ from mapreplay.memory.map.search.cells import MIN_SPLIT, link, nearest_cell, sea
 from mapreplay.memory.map.search.cells import moved as cells_moved
 from mapreplay.memory.map.search.distance import brute_force, next_context
 from mapreplay.memory.map.search.nodetree import DIRTY, DIRTY_AT, NODES_AT, POOR, SEARCHES, WINDOW
-from mapreplay.memory.map.search.index import POOR_CELLS
+from mapreplay.memory.map.search.index import MIN_CELLS, POOR_CELLS
 from mapreplay.memory.map.search.tree import tree_search
 from mapreplay.memory.map.search.treeops import add_dirty
 from mapreplay.memory.map.search.treeops import moved as tree_moved
@@ -72,8 +72,9 @@ def bmus(T, w, ctx32, ctx16, half, alpha, n, brute, cells, tree):
         return int(best[0]), int(best[1]), best[2]
     b, s, dist, opened = search_cells(T, w, ctx32, ctx16, half, alpha, centres, radii, head, nxt, cell_of,
                                       cmeta[0], n)  # fmt: skip
-    tmeta[SEARCHES] += 1  # (whether the cells prune little: NodeTree.due)
-    tmeta[POOR] += opened > cmeta[0] // POOR_CELLS
+    if cmeta[0] >= MIN_CELLS:  # (whether the cells prune little: NodeTree.due)
+        tmeta[SEARCHES] += 1
+        tmeta[POOR] += opened > cmeta[0] // POOR_CELLS
     return b, s, dist
 
 

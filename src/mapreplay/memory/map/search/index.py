@@ -18,7 +18,8 @@ from mapreplay.memory.map.search.treeops import add_dirty, removed
 from mapreplay.memory.map.search.treeops import moved as tree_moved
 
 TREE_FROM = 1024  # nodes from which a map that is not reserved may be searched through its node tree
-POOR_CELLS = 16  # a cell search prunes little when more than 1/16 of the cells stay open
+POOR_CELLS = 16  # a cell search prunes little when more than 1/16 of the cells stay open...
+MIN_CELLS = 32  # ...in a map of this many cells at least (fewer are measured fast enough)
 
 # stand-ins for the context table a map does not have (float32 or float16): the kernels take both
 _NO_F32 = np.zeros((1, 1, 1), np.float32)
@@ -148,7 +149,7 @@ class CellIndex:
                   self.cell_of)  # fmt: skip
             self.moves[c] = self.moves[new] = 0
 
-    def moved(self, js: np.ndarray, nodes: tuple, alpha: np.ndarray) -> None:
+    def moved(self, js: np.ndarray, nodes: tuple) -> None:
         """Nodes ``js`` moved: their cells' radii cover them again; a cell whose members have
         moved as often as it has members is re-measured; the tree's keys and boxes follow."""
         t = self.tree
@@ -191,8 +192,9 @@ class CellIndex:
         else:
             b, s, dist, opened = search_cells(T, *nodes, alpha, self.centres, self.radii, self.head, self.nxt,  # type: ignore[call-arg]
                                               self.cell_of, self.n_cells, self.n)  # fmt: skip
-            t.meta[SEARCHES] += 1
-            t.meta[POOR] += opened > self.n_cells // POOR_CELLS
+            if self.n_cells >= MIN_CELLS:
+                t.meta[SEARCHES] += 1
+                t.meta[POOR] += opened > self.n_cells // POOR_CELLS
         return b, s, dist, int(nearest_cell(T, self.centres, self.n_cells))
 
     def keep_tree(self, nodes: tuple, alpha: np.ndarray) -> bool:

@@ -36,9 +36,10 @@ class NodeTree:
     False) until :meth:`build` is first called.
 
     Per node: its slot, both ways (``snode``, ``spos``: int32 each) and, for projected keys, the key
-    (``k`` float32); per leaf of 12 to 23 nodes, two boxes of ``2 k`` float32 (its own and, on
-    average, an inner one). At d = 4: 8 bytes, and at most 2 * 32 / 12 = 5.3 bytes of boxes (3.8
-    with leaves of 17): under the position's own 16 bytes a node."""
+    (``k`` float32); per leaf of 24 to 47 nodes, two boxes of ``2 k`` float32 (its own and, on
+    average, an inner one). At d = 4 (keys of 8 coordinates): 8 bytes, at most 2 * 64 / 24 = 5.3
+    bytes of boxes, and the dirty list's (``6 sqrt(n)`` entries of 36 bytes): under the position's
+    own 16 bytes a node from a few thousand nodes on."""
 
     def __init__(self, dim: int, blocks: int, node_capacity: int):
         self.dim, self.blocks = dim, blocks
@@ -56,7 +57,7 @@ class NodeTree:
         self.snode = np.zeros(0, np.int32)
         self.spos = np.zeros(0, np.int32)
         self.keys = np.zeros((0, self.k), np.float32)
-        self.dirty = np.zeros(0, np.int64)
+        self.dirty = np.zeros(0, np.int32)
         self.dkeys = np.zeros((0, self.k), np.float32)
         self.meta = np.array([0, NEVER, NEVER, 0, 0], np.int64)
         self.builds = 0
@@ -154,7 +155,7 @@ class NodeTree:
             self.lstart = np.zeros(L + 1, np.int64)
         size = dirty_limit(n) + 1  # one input adds one node at most before the next build
         if len(self.dirty) < size:
-            self.dirty = np.zeros(size, np.int64)
+            self.dirty = np.zeros(size, np.int32)
             self.dkeys = np.zeros((size, self.k), np.float32)
         self.meta[:] = 0, dirty_limit(n), 2 * self.n_at if self.projected else NEVER, 0, 0
         self.n_built = n

@@ -14,7 +14,7 @@ Two kinds of key (:class:`~mapreplay.memory.map.search.nodetree.NodeTree` picks 
   ``k = 8`` orthonormal rows (the top principal directions of a sample of the nodes' block b).
   For any ``v``, ``||A_b v|| <= ||v||``, so the bound holds as well.
 
-The tree is complete: ``2^depth`` leaves of 12 to 23 nodes when it is built, each a run of *slots*
+The tree is complete: ``2^depth`` leaves of 24 to 47 nodes when it is built, each a run of *slots*
 (``lstart[l]`` to ``lstart[l + 1]``; a free one has ``snode`` -1); tree node ``t`` (heap order:
 children ``2t + 1``, ``2t + 2``) keeps the box ``lo[t], hi[t]`` (float32) of every key below it.
 ``snode[slot]`` is the node in a slot, ``spos[j]`` node j's slot, or ``-2 - m`` when j is the m-th
@@ -45,7 +45,7 @@ import numpy as np
 from mapreplay.memory.map.search.distance import block_value, consider
 
 SLACK = 1e-5  # projected keys: relative, and per unit of ||T_b|| + max_j ||v_{j,b}||
-LEAF_MAX = 64  # a leaf holds at most this many slots (treeops.LEAF: 16 to 31 when built)
+LEAF_MAX = 64  # a leaf holds at most this many slots (treeops.LEAF: 24 to 47 when built)
 
 
 @numba.njit(cache=True)

@@ -10,7 +10,7 @@ import numpy as np
 
 from mapreplay.memory.map.search.tree import key_of
 
-LEAF = 16  # a leaf holds LEAF to 2 LEAF - 1 nodes when the tree is built (tree.LEAF_MAX at most)
+LEAF = 24  # a leaf holds LEAF to 2 LEAF - 1 nodes when the tree is built (tree.LEAF_MAX at most)
 
 
 @numba.njit(cache=True)
