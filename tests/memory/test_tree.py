@@ -87,7 +87,7 @@ def test_keys_boxes_and_bytes_after_a_stream(case):
     mem.cells.tree_from = 64
     _feed([mem], _stream(4, 20))
     t, n = mem.cells.tree, len(mem)
-    assert t.A.shape == (2, 8, 20) and t.keys.dtype == np.float32 and t.keys.shape[1] == 16
+    assert t.A.shape == (2, 8, 20) and t.keys.dtype == np.float32 and t.keys.shape[::2] == (2, 8)
     for b in range(2):
         np.testing.assert_allclose(t.A[b] @ t.A[b].T, np.eye(8), atol=1e-13)  # orthonormal rows
     assert t.check(mem._nodes(), mem.alpha, n)  # every node once, its key what it is, in its boxes
@@ -108,7 +108,7 @@ def test_at_d_4_the_tree_costs_less_than_the_positions():
     for t in range(len(walk) - 1):
         mem.add(walk[t], [0.0], walk[t + 1], 0.0, False)
     t = mem.cells.tree
-    assert t.active and not t.projected and len(t.keys) == 0  # keys read from the node table
+    assert t.active and not t.projected and t.keys.shape[1] == 0  # keys read from the node table
     n = len(mem)
     fixed = t.dirty.nbytes + t.dkeys.nbytes + t.lstart.nbytes + t.A.nbytes + t.maxnorm.nbytes + t.meta.nbytes
     assert (t.used_nbytes(n) - fixed) / n <= 8 + 2 * 2 * 8 * 4 / LEAF
@@ -203,7 +203,7 @@ def test_build_puts_every_node_in_one_slot_of_a_leaf_inside_every_box_above():
     depth = 4
     lo, hi = np.zeros((31, k), F32), np.zeros((31, k), F32)  # 16 leaves
     lstart, snode, spos = np.zeros(17, np.int64), np.full(n, -1, np.int32), np.full(n, -1, np.int32)
-    build(np.arange(n), Y, depth, np.ones(k), lo, hi, lstart, snode, spos, np.zeros((0, k), F32))
+    build(np.arange(n), Y, depth, np.ones(k), lo, hi, lstart, snode, spos, np.zeros((1, 0, k), F32))
     assert sorted(snode.tolist()) == list(range(n)) and (spos[snode] == np.arange(n)).all()
     sizes = np.diff(lstart)
     assert sizes.min() >= n // 16 - 1 and sizes.max() <= n // 16 + 1
@@ -227,7 +227,7 @@ def test_keys_that_overflow_float32_are_measured_never_skipped():
     slow._brute_below = 10**9
     _feed([fast, slow], big)
     t = fast.cells.tree
-    assert t.active and np.isinf(t.keys[: len(fast)]).any()
+    assert t.active and np.isinf(t.keys[:, : len(fast)]).any()
     assert len(fast) == len(slow) > 300
     np.testing.assert_array_equal(fast.positions[: len(fast)], slow.positions[: len(slow)])
 

@@ -56,7 +56,7 @@ class NodeTree:
         self.lstart = np.zeros(2, np.int64)
         self.snode = np.zeros(0, np.int32)
         self.spos = np.zeros(0, np.int32)
-        self.keys = np.zeros((0, self.k), np.float32)
+        self.keys = np.zeros((self.B, 0, self.kc), np.float32)  # block-major: keys[b, slot]
         self.dirty = np.zeros(0, np.int32)
         self.dkeys = np.zeros((0, self.k), np.float32)
         self.meta = np.array([0, NEVER, NEVER, 0, 0], np.int64)
@@ -84,20 +84,22 @@ class NodeTree:
         :attr:`nbytes` is unused capacity)."""
         if not self.active:
             return 0
-        per_node = (self.snode, self.spos, self.keys)
-        fixed = sum(a.nbytes for a in self._arrays()) - sum(a.nbytes for a in per_node)
-        return fixed + n * sum(a.itemsize * (a.size // max(len(a), 1)) for a in per_node if len(a))
+        per_node = self.snode.nbytes + self.spos.nbytes + self.keys.nbytes
+        fixed = sum(a.nbytes for a in self._arrays()) - per_node
+        return fixed + n * (8 + 4 * self.k * self.projected)
 
     def grow_nodes(self, capacity: int) -> None:
         self._capacity = capacity
         if self.active:
-            for name in ("snode", "spos", "keys"):
+            for name in ("snode", "spos"):
                 old = getattr(self, name)
-                if name == "keys" and not self.projected:
-                    continue
-                new = np.full((capacity, *old.shape[1:]), -1 if old.dtype == np.int32 else 0, old.dtype)
+                new = np.full(capacity, -1, np.int32)
                 new[: len(old)] = old
                 setattr(self, name, new)
+            if self.projected:
+                keys = np.zeros((self.B, capacity, self.kc), np.float32)
+                keys[:, : self.keys.shape[1]] = self.keys
+                self.keys = keys
 
     def args(self) -> tuple:
         """What the kernels take, in order: A, maxnorm, lo, hi, lstart, snode, spos, keys, dirty, dkeys,
@@ -130,7 +132,7 @@ class NodeTree:
             self.spos = np.full(self._capacity, -1, np.int32)
             self.snode = np.full(self._capacity, -1, np.int32)
             if self.projected:
-                self.keys = np.zeros((self._capacity, self.k), np.float32)
+                self.keys = np.zeros((self.B, self._capacity, self.kc), np.float32)
         ids = np.arange(n, dtype=np.int64)
         if not self.projected:
             Y = np.zeros((n, self.k), np.float32)  # (build reorders it)
@@ -145,7 +147,7 @@ class NodeTree:
             slot = self.spos[:n]
             inside = slot >= 0
             Y = np.zeros((n, self.k), np.float32)
-            Y[inside] = self.keys[slot[inside]]
+            Y[inside] = self.keys[:, slot[inside]].transpose(1, 0, 2).reshape(-1, self.k)
             Y[~inside] = self.dkeys[-2 - slot[~inside]]
         self.depth = int(math.floor(math.log2(n / LEAF))) if n >= 2 * LEAF else 0
         L = 1 << self.depth
@@ -179,7 +181,7 @@ class NodeTree:
                 if j >= n or self.spos[j] != s:
                     return False
                 seen[j] += 1
-                key = self._key(nodes, alpha, j, self.keys[s] if self.projected else None)
+                key = self._key(nodes, alpha, j, self.keys[:, s].reshape(-1) if self.projected else None)
                 if key is None:
                     return False
                 t = L - 1 + leaf

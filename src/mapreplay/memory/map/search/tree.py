@@ -139,6 +139,7 @@ def _box_bound(y, lo, hi, t, g, alpha, norms, maxnorm, projected):
 
 @numba.njit(cache=True, inline="always")
 def _key_bound(y, keys, s, g, alpha, norms, maxnorm, projected):
+    """A dirty key's bound (its copy: one row of ``k`` coordinates)."""
     m = y.shape[0] // g.shape[0]
     for b in range(g.shape[0]):
         acc = 0.0
@@ -147,6 +148,37 @@ def _key_bound(y, keys, s, g, alpha, norms, maxnorm, projected):
             acc += diff * diff
         g[b] = acc
     return _bound(g, alpha, norms, maxnorm, projected)
+
+
+@numba.njit(cache=True, inline="always")
+def _slot_bound(y, keys, s, g, reach0, alpha, norms, maxnorm):
+    """A projected slot's bound, its blocks read from ``keys[b, s]`` (block-major: a leaf's block-0
+    coordinates lie together), block 0 alone first: beyond ``reach0`` (its squared gap past which
+    its own term exceeds the second best) the others are not read."""
+    kc = keys.shape[2]
+    acc = 0.0
+    for c in range(kc):
+        diff = y[c] - np.float64(keys[0, s, c])
+        acc += diff * diff
+    if acc > reach0 and acc < math.inf:
+        return math.inf
+    g[0] = acc
+    for b in range(1, g.shape[0]):
+        acc = 0.0
+        for c in range(kc):
+            diff = y[b * kc + c] - np.float64(keys[b, s, c])
+            acc += diff * diff
+        g[b] = acc
+    return _bound(g, alpha, norms, maxnorm, True)
+
+
+@numba.njit(cache=True, inline="always")
+def _reach0(best3, alpha, norms, maxnorm):
+    """Projected keys: the squared block-0 gap past which block 0's term alone exceeds ``best3``
+    (:func:`_bound`'s term, ``alpha_0 (sqrt(g) (1 - S) - S (||T_0|| + M_0)) (1 - 1e-12)``, inverted
+    and widened by a relative 1e-9 over its rounding)."""
+    R = (best3 / (alpha[0] * (1.0 - 1e-12)) + SLACK * (norms[0] + maxnorm[0])) / (1.0 - SLACK)
+    return R * R * (1.0 + 1e-9)
 
 
 @numba.njit(cache=True)
@@ -181,6 +213,7 @@ def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, sno
         t = stack[top]
         if bounds[top] > best[3]:
             continue
+        reach0 = _reach0(best[3], alpha, norms, maxnorm) if projected else math.inf
         if t < L - 1:
             c1, c2 = 2 * t + 1, 2 * t + 2
             g1 = _box_bound(y, lo, hi, c1, g, alpha, norms, maxnorm, projected)
@@ -199,7 +232,7 @@ def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, sno
             if j < 0:
                 continue
             if projected:
-                bound = _key_bound(y, keys, s, g, alpha, norms, maxnorm, projected)
+                bound = _slot_bound(y, keys, s, g, reach0, alpha, norms, maxnorm)
             else:  # the position term, as node_dist computes it
                 acc = 0.0
                 for c in range(d):

@@ -96,12 +96,13 @@ def build(ids, Y, depth, weight, lo, hi, lstart, snode, spos, keys):
         lstart[leaf] = seg[L - 1 + leaf, 0]
     lstart[L] = n
     snode[:] = -1
-    projected = keys.shape[0] > 0
+    B, kc = keys.shape[0], keys.shape[2]
     for s in range(n):
         snode[s] = ids[s]
         spos[ids[s]] = s
-        if projected:
-            keys[s] = Y[s]
+        for b in range(B if keys.shape[1] else 0):
+            for c in range(kc):
+                keys[b, s, c] = Y[s, b * kc + c]
 
 
 @numba.njit(cache=True)
@@ -131,7 +132,9 @@ def moved(js, w, ctx32, ctx16, half, A, maxnorm, lo, hi, lstart, spos, keys, dke
             dkeys[-2 - p] = key
             continue
         if A.shape[1] > 0:
-            keys[p] = key
+            for b in range(keys.shape[0]):
+                for c in range(keys.shape[2]):
+                    keys[b, p, c] = key[b * keys.shape[2] + c]
         t = L - 1 + leaf_of(p, lstart)
         while True:
             inside = True
