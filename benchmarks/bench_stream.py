@@ -139,7 +139,8 @@ def timer_cost() -> float:
 
 def new_map(S: np.ndarray, A: np.ndarray, args: argparse.Namespace) -> GWRReplay:
     return GWRReplay(S.shape[1], A.shape[1], seed=0, activation_threshold=args.activation_threshold,
-                     habituation_threshold=args.habituation_threshold, context_dtype=args.context_dtype)  # fmt: skip
+                     habituation_threshold=args.habituation_threshold,
+                     context_dtype=args.context_dtype)  # fmt: skip
 
 
 def add_vs_fifo(stream: tuple[np.ndarray, ...], n: int, args: argparse.Namespace) -> tuple[float, float]:
@@ -184,7 +185,9 @@ def where_time_goes(stream: tuple[np.ndarray, ...], n: int, args: argparse.Names
     if inputs is not None:
         parts.append(Timed(inputs, "step"))
     clock = time.perf_counter
-    print(f"\n2. where the time goes (µs; searches: every {args.sample}th input from {args.brute_from} nodes)")
+    print(
+        f"\n2. where the time goes (µs; searches: every {args.sample}th input from {args.brute_from} nodes)"
+    )
     print(f"{'inputs':>8} {'nodes':>8} {'add':>7} {'step':>7} {'checks':>7} {'Python':>7} | "
           f"{'searches':>8} {'search':>7} {'brute':>8} {'ratio':>6}")  # fmt: skip
     blk_add, calls_before = 0.0, [0 for _ in parts]
@@ -232,7 +235,8 @@ def where_time_goes(stream: tuple[np.ndarray, ...], n: int, args: argparse.Names
     for p in parts:
         p.undo()
     if all_count:
-        print(f"searches from {args.brute_from} nodes: {all_count}, search {1e6 * all_srch / all_count:.1f} µs "
+        each = 1e6 * all_srch / all_count
+        print(f"searches from {args.brute_from} nodes: {all_count}, search {each:.1f} µs "
               f"against brute force {1e6 * all_brut / all_count:.1f} µs: {all_srch / all_brut:.3f}; "
               "every answer equal")  # fmt: skip
 
@@ -261,7 +265,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(exc))
     n = len(stream[0]) if args.steps == 0 else min(args.steps, len(stream[0]))
     print(f"{args.path}: {n} transitions, d={stream[0].shape[1]}, A={stream[1].shape[1]}, "
-          f"a_T={args.activation_threshold}, h_T={args.habituation_threshold}, contexts {args.context_dtype}")  # fmt: skip
+          f"a_T={args.activation_threshold}, h_T={args.habituation_threshold}, "
+          f"contexts {args.context_dtype}")  # fmt: skip
     warm = new_map(stream[0], stream[1], args)  # numba compiles (or loads) the kernels outside the timings
     if hasattr(warm.cells, "tree"):
         warm.cells.tree_from = 64

@@ -58,7 +58,11 @@ def test_the_tree_is_built_and_the_maps_are_brute_forces(case, d):
     tree = fast.cells.tree
     assert tree.active and tree.projected == (d > 8) and tree.builds >= 1
     assert len(fast) == len(slow) > 300
-    for a, b in ((fast.positions, slow.positions), (fast.nodes.ctx, slow.nodes.ctx), (fast.nodes.h, slow.nodes.h)):
+    for a, b in (
+        (fast.positions, slow.positions),
+        (fast.nodes.ctx, slow.nodes.ctx),
+        (fast.nodes.h, slow.nodes.h),
+    ):
         np.testing.assert_array_equal(a[: len(fast)], b[: len(slow)])
     assert tree.check(fast._nodes(), fast.alpha, len(fast))
     rng, nodes, n = np.random.default_rng(2), fast._nodes(), len(fast)
@@ -205,7 +209,7 @@ def test_build_puts_every_node_in_one_slot_of_a_leaf_inside_every_box_above():
     lstart, snode, spos = np.zeros(17, np.int64), np.full(n, -1, np.int32), np.full(n, -1, np.int32)
     build(np.arange(n), Y, depth, np.ones(k), lo, hi, lstart, snode, spos, np.zeros((1, 0, k), F32))
     assert sorted(snode.tolist()) == list(range(n)) and (spos[snode] == np.arange(n)).all()
-    sizes = np.diff(lstart)
+    sizes = np.diff(lstart)  # (n / 16 each)
     assert sizes.min() >= n // 16 - 1 and sizes.max() <= n // 16 + 1
     for leaf in range(16):
         for j in snode[lstart[leaf] : lstart[leaf + 1]]:
@@ -233,7 +237,12 @@ def test_keys_that_overflow_float32_are_measured_never_skipped():
 
 
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 10_000), remove=st.booleans(), eps_b=st.sampled_from([0.1, 0.6]), d=st.sampled_from([3, 12]))
+@given(
+    seed=st.integers(0, 10_000),
+    remove=st.booleans(),
+    eps_b=st.sampled_from([0.1, 0.6]),
+    d=st.sampled_from([3, 12]),
+)
 def test_invariants_every_node_once_in_a_slot_or_dirty(seed, remove, eps_b, d):
     """Under random streams (nodes moving a little or a lot, some removed): every node is once in
     a slot, inside every box above it, or in the dirty list, every key what it should be, and the

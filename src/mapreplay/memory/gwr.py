@@ -37,6 +37,7 @@ from mapreplay.memory.map import gwr_file
 from mapreplay.memory.map.chains import Chains
 from mapreplay.memory.map.edges import SlabGraph
 from mapreplay.memory.map.gwr_file import FLOAT16_MAX, FORMAT_VERSION, STORED_LIMIT  # noqa: F401  (re-exported)
+from mapreplay.memory.map.inputs import Inputs
 from mapreplay.memory.map.neighbours import NeighbourEdges
 from mapreplay.memory.map.nodes import FIRST_CAPACITY, NodeTable, node_columns
 from mapreplay.memory.map.params import (  # noqa: F401  (re-exported: older imports name them here)
@@ -56,7 +57,6 @@ from mapreplay.memory.map.params import (  # noqa: F401  (re-exported: older imp
 from mapreplay.memory.map.samplers import Sampler, gather_batch, make_sampler
 from mapreplay.memory.map.search import CellIndex
 from mapreplay.memory.map.search.distance import brute_force, distances
-from mapreplay.memory.map.inputs import Inputs
 
 
 class GWRReplay(Inputs):

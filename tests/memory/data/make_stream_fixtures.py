@@ -23,8 +23,12 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-TASKS = {"InvertedPendulum": ("InvertedPendulum-v5", 60_000, 3000), "Reacher": ("Reacher-v5", 60_000, 3000),
-         "HalfCheetah": ("HalfCheetah-v5", 60_000, 2000), "Walker2d": ("Walker2d-v5", 60_000, 2000)}  # fmt: skip
+TASKS = {  # the stream's name: the run's task, the window's first transition and its length
+    "InvertedPendulum": ("InvertedPendulum-v5", 60_000, 3000),
+    "Reacher": ("Reacher-v5", 60_000, 3000),
+    "HalfCheetah": ("HalfCheetah-v5", 60_000, 2000),
+    "Walker2d": ("Walker2d-v5", 60_000, 2000),
+}
 # name: (task, chains, keywords of the map)
 SETTINGS = {
     "ip96": ("InvertedPendulum", 1, {"activation_threshold": 0.96}),
@@ -32,10 +36,16 @@ SETTINGS = {
     "ip96_authors": ("InvertedPendulum", 1, {"activation_threshold": 0.96, "variant": "authors-code"}),
     "re55_2chains": ("Reacher", 2, {"activation_threshold": 0.55}),
     "hc55": ("HalfCheetah", 1, {"activation_threshold": 0.55}),
-    "hc15_remove": ("HalfCheetah", 1, {"activation_threshold": 0.15, "remove_isolated_nodes": True,
-                                       "max_edge_age": 2, "eps_b": 0.3}),  # fmt: skip
-    "wa55_f16_edgecount": ("Walker2d", 1, {"activation_threshold": 0.55, "context_dtype": "float16",
-                                           "sampling": "edge-count"}),  # fmt: skip
+    "hc15_remove": (
+        "HalfCheetah",
+        1,
+        {"activation_threshold": 0.15, "remove_isolated_nodes": True, "max_edge_age": 2, "eps_b": 0.3},
+    ),  # fmt: skip
+    "wa55_f16_edgecount": (
+        "Walker2d",
+        1,
+        {"activation_threshold": 0.55, "context_dtype": "float16", "sampling": "edge-count"},
+    ),  # fmt: skip
 }
 
 
@@ -91,10 +101,19 @@ def make_streams(root: Path) -> None:
             R, D = z["rewards"][sl, 0], z["dones"][sl, 0]
         term = D[:count] > 0
         trunc = ~term & np.any(S[1:] != S2[:count], axis=1)
-        np.savez_compressed(HERE / f"stream_{task}.npz", states=S[:count], actions=A[:count], next_states=S2[:count],
-                            rewards=R[:count], terminated=term.astype(np.uint8), truncated=trunc.astype(np.uint8),
-                            env_id=np.array(env), first=np.array(first))  # fmt: skip
-        print(f"{task}: {count} transitions from {first}, {int(term.sum())} terminated, {int(trunc.sum())} truncated")
+        arrays = {
+            "states": S[:count],
+            "actions": A[:count],
+            "next_states": S2[:count],
+            "rewards": R[:count],
+            "terminated": term.astype(np.uint8),
+            "truncated": trunc.astype(np.uint8),
+        }
+        np.savez_compressed(
+            HERE / f"stream_{task}.npz", **arrays, env_id=np.array(env), first=np.array(first)
+        )
+        ends = f"{int(term.sum())} terminated, {int(trunc.sum())} truncated"
+        print(f"{task}: {count} transitions from {first}, {ends}")
 
 
 def make_hashes() -> None:

@@ -16,7 +16,7 @@ from mapreplay.memory.map.adapt import adapt
 from mapreplay.memory.map.chains import Chain
 from mapreplay.memory.map.search.cells import nearest_cell
 from mapreplay.memory.map.search.distance import next_context
-from mapreplay.memory.map.step import AUTHORS, BRUTE, H_T, MAX_AGE, PHI, STRICT, A_T, step
+from mapreplay.memory.map.step import A_T, AUTHORS, BRUTE, H_T, MAX_AGE, PHI, STRICT, step
 from mapreplay.memory.map.storage import NodeStorage
 
 _NO_TRANSITIONS = np.zeros(0, np.int32)  # uniform-node keeps no transition index
@@ -30,7 +30,7 @@ def entry_point(call: tuple) -> Any:
     again whenever one is replaced) and the same kinds of the rest (float32 C-contiguous vectors,
     Python floats and ints), so their types are the same."""
     try:
-        return step.overloads[tuple(step.typeof_pyval(a) for a in call)].entry_point
+        return step.overloads[tuple(step.typeof_pyval(a) for a in call)].entry_point  # type: ignore[attr-defined]
     except (AttributeError, KeyError, TypeError):
         return step
 
@@ -51,8 +51,10 @@ class Inputs(NodeStorage):
         self._consts[[STRICT, AUTHORS, PHI, MAX_AGE]] = (
             p["strict_habituation"], self._authors, p["phi"], p["max_edge_age"],
         )  # fmt: skip
-        self._consts32 = np.array([p["eps_b"], p["eps_n"], p["tau_b"] * p["kappa"], p["tau_b"],
-                                   p["tau_n"] * p["kappa"], p["tau_n"], p["phi"], p["beta"]], f32)  # fmt: skip
+        hab_b, hab_n = p["tau_b"] * p["kappa"], p["tau_n"] * p["kappa"]
+        self._consts32 = np.array(
+            [p["eps_b"], p["eps_n"], hab_b, p["tau_b"], hab_n, p["tau_n"], p["phi"], p["beta"]], f32
+        )
         self._scratch = np.zeros(SCRATCH, np.int64)
         self._no_action = np.zeros(self.action_dim, np.float32)
         self._args: tuple | None = None
@@ -70,7 +72,14 @@ class Inputs(NodeStorage):
         removal, a build of the node tree: each sets ``_args`` to None)."""
         if self._args is not None:
             return self._args
-        nodes, c, t, nb, T, S = self.nodes, self.cells, self.cells.tree, self.neighbours, self.temporal, self.sampler
+        nodes, c, t, nb, T, S = (
+            self.nodes,
+            self.cells,
+            self.cells.tree,
+            self.neighbours,
+            self.temporal,
+            self.sampler,
+        )
         w, ctx32, ctx16, half = self._nodes()
         self._args = (
             (w, ctx32, ctx16, half, nodes.h, nodes.done),
@@ -100,9 +109,31 @@ class Inputs(NodeStorage):
         if self._brute_below:
             self._consts[BRUTE] = self._counts[0] < self._brute_below
         if link is None:
-            call = (x, ch.context, False, self._no_action, 0.0, 0.0, ch.prev, self._consts, self._consts32, *args)
+            call = (
+                x,
+                ch.context,
+                False,
+                self._no_action,
+                0.0,
+                0.0,
+                ch.prev,
+                self._consts,
+                self._consts32,
+                *args,
+            )
         else:
-            call = (x, ch.context, True, link[0], link[1], link[2], ch.prev, self._consts, self._consts32, *args)
+            call = (
+                x,
+                ch.context,
+                True,
+                link[0],
+                link[1],
+                link[2],
+                ch.prev,
+                self._consts,
+                self._consts32,
+                *args,
+            )
         if self._step is None:  # the first call with these tables: numba picks (or compiles) the kernel
             status, b, s, dist, node, due = step(*call)
             self._step = entry_point(call)
@@ -138,7 +169,7 @@ class Inputs(NodeStorage):
         done = link[2] if link is not None else 0.0
         insert = activation < self.a_T and habituated  # line 6
         if insert:
-            cell = int(nearest_cell(target.astype(np.float64), self.cells.centres, self.cells.n_cells))  # type: ignore[call-arg]
+            cell = int(nearest_cell(target.astype(np.float64), self.cells.centres, self.cells.n_cells))
             node = self._new_node(x, C, done, cell)  # line 7: w_r = x, d_r = d_t (Eq. 2)
             if self._authors:  # their code: r gets no edge, and the edge b - s is made, not dropped
                 self.neighbours.connect(b, s)

@@ -34,8 +34,8 @@ from mapreplay.memory.map.samplers import link_source
 from mapreplay.memory.map.search.cells import MIN_SPLIT, link, nearest_cell, search_cells, split
 from mapreplay.memory.map.search.cells import moved as cells_moved
 from mapreplay.memory.map.search.distance import brute_force, next_context
-from mapreplay.memory.map.search.nodetree import DIRTY, DIRTY_AT, NODES_AT, POOR, SEARCHES, WINDOW
 from mapreplay.memory.map.search.index import MIN_CELLS, POOR_CELLS
+from mapreplay.memory.map.search.nodetree import DIRTY, DIRTY_AT, NODES_AT, POOR, SEARCHES, WINDOW
 from mapreplay.memory.map.search.tree import tree_search
 from mapreplay.memory.map.search.treeops import add_dirty
 from mapreplay.memory.map.search.treeops import moved as tree_moved
@@ -116,7 +116,9 @@ def _fits(insert, b, s, prev, has_link, T, n, cap_nodes, authors, cells, tree, n
         if list_neighbours(nb_head, ends, nb_nxt, b, room[: len(room) - 2]) < 0:  # (b - s may be new)
             return False, cell
     if has_link and prev >= 0:
-        if (insert or find_slot(start, deg, nbr, prev, j) < 0) and not slab_room(start, deg, cap, nbr, t_meta, prev):
+        if (insert or find_slot(start, deg, nbr, prev, j) < 0) and not slab_room(
+            start, deg, cap, nbr, t_meta, prev
+        ):
             return False, cell
         if len(trans_src) and s_meta[1] == len(trans_src):
             return False, cell
@@ -128,10 +130,11 @@ def step(x, C, has_link, action, reward, done, prev, consts, consts32, nodes, co
          temporal, sampler, scratch):  # fmt: skip
     """Input ``x`` (float32) with the chain's context ``C`` (float32, replaced by the next input's)
     and, if ``has_link``, the transition's action, reward and done, linked from node ``prev``
-    (-1: none). Returns (status, b, s, dist_b, node, due): ``node`` is the chain's BMU now (the node
-    inserted, or b), ``due`` whether the node tree may need building (NodeTree.due); ``scratch[0]`` is the number of edges pruned from b, their other ends listed
-    after it (``scratch`` also holds b's neighbours on the way: an update of a node with more
-    neighbours than it holds goes the Python way)."""
+    (-1: none). Returns (status, b, s, dist_b, node, due): ``node`` is the chain's BMU now (the
+    node inserted, or b), ``due`` whether the node tree may need building (NodeTree.due);
+    ``scratch[0]`` is the number of edges pruned from b, their other ends listed after it
+    (``scratch`` also holds b's neighbours on the way: an update of a node with more neighbours
+    than it holds goes the Python way)."""
     w, ctx32, ctx16, half, h, done_est = nodes
     centres, radii, head, nxt, count, moves, cell_of, cmeta = cells
     A, maxnorm, lo, hi, lstart, snode, spos, keys, dirty, dkeys, tmeta, depth = tree
@@ -151,7 +154,9 @@ def step(x, C, has_link, action, reward, done, prev, consts, consts32, nodes, co
     insert = math.exp(-dist) < consts[A_T] and habituated  # line 6
     authors = consts[AUTHORS] != 0
     room = scratch[1:]
-    ok, cell = _fits(insert, b, s, prev, has_link, T, n, len(h), authors, cells, tree, nb, temporal, sampler, room)
+    ok, cell = _fits(
+        insert, b, s, prev, has_link, T, n, len(h), authors, cells, tree, nb, temporal, sampler, room
+    )
     if not ok:
         return SLOW, b, s, dist, -1, False
     dn = done if has_link else 0.0
@@ -230,7 +235,9 @@ def step(x, C, has_link, action, reward, done, prev, consts, consts32, nodes, co
         if authors:  # their code: each neighbour update removed its edge
             unlink_all(nb_head, ends, nb_nxt, nb_meta, b)
         else:  # line 14: age b's edges, drop old ones (their other ends go to out)
-            scratch[0] = age_and_prune_edges(nb_head, ends, nb_nxt, age, nb_meta, b, int(consts[MAX_AGE]), room)
+            scratch[0] = age_and_prune_edges(
+                nb_head, ends, nb_nxt, age, nb_meta, b, int(consts[MAX_AGE]), room
+            )
     n = counts[0]
     if len(spos):  # the node tree to build again (NodeTree.due)
         due = tmeta[DIRTY] >= tmeta[DIRTY_AT] or n >= tmeta[NODES_AT]

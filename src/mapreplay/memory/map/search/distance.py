@@ -41,14 +41,23 @@ def block_value(w, ctx32, ctx16, half, j, k, i):
 
 @numba.njit(cache=True)
 def node_dist(T, w, ctx32, ctx16, half, alpha, j, limit):
-    """dist_j, or a partial sum above ``limit`` once it is certain to exceed it."""
+    """dist_j, or a partial sum above ``limit`` once it is certain to exceed it: after a block, or
+    inside one every 4 coordinates (from d = 8) once the block's sum of squares so far exceeds
+    ``reach``, past which its term alone takes the total over ``limit`` by a relative 1e-9 and
+    1e-12 of ``limit`` at least (far above the rounding of the root, the product and the sum)."""
     K1, d = T.shape
     total = 0.0
     for k in range(K1):
         s = 0.0
+        reach = math.inf
+        if d >= 8 and limit < math.inf:
+            r = ((limit - total) * (1.0 + 1e-9) + 1e-12 * limit) / alpha[k]
+            reach = r * r if r < 1e150 else math.inf
         for i in range(d):
             diff = T[k, i] - block_value(w, ctx32, ctx16, half, j, k, i)
             s += diff * diff
+            if i % 4 == 3 and s > reach:
+                return total + alpha[k] * math.sqrt(s)
         total += alpha[k] * math.sqrt(s)
         if total > limit:
             return total

@@ -176,7 +176,7 @@ class CellIndex:
         self.n = last
         t = self.tree
         if t.active:
-            removed(r, last, t.snode, t.spos, t.dirty, t.dkeys, t.meta)  # type: ignore[call-arg]
+            removed(r, last, t.snode, t.spos, t.dirty, t.dkeys, t.meta)
         if r != last:
             self.nxt[r], self.cell_of[r] = self.nxt[last], self._relink(last, r)
 
@@ -186,8 +186,8 @@ class CellIndex:
         t = self.tree
         if t.active:
             best = np.array([-1.0, -1.0, math.inf, math.inf])
-            tree_search(T, *nodes, alpha, t.A, t.maxnorm, t.lo, t.hi, t.lstart, t.snode, t.keys, t.dirty, t.dkeys,  # type: ignore[call-arg]
-                        t.n_dirty, t.depth, best)  # fmt: skip
+            tree_search(T, *nodes, alpha, t.A, t.maxnorm, t.lo, t.hi, t.lstart, t.snode,  # type: ignore[call-arg]
+                        t.keys, t.dirty, t.dkeys, t.n_dirty, t.depth, best)  # fmt: skip
             b, s, dist = int(best[0]), int(best[1]), float(best[2])
         else:
             b, s, dist, opened = search_cells(T, *nodes, alpha, self.centres, self.radii, self.head, self.nxt,  # type: ignore[call-arg]

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from mapreplay.memory.map.search.tree import key_of
-from mapreplay.memory.map.search.treeops import LEAF, build, keys_of
+from mapreplay.memory.map.search.treeops import LEAF, LEAF_PROJECTED, build, keys_of
 
 POSITION_KEYS = 8  # up to this d a key is made of its blocks themselves; beyond, projected
 COMPONENTS = 8  # a projected block's coordinates in a key
@@ -36,8 +36,9 @@ class NodeTree:
     False) until :meth:`build` is first called.
 
     Per node: its slot, both ways (``snode``, ``spos``: int32 each) and, for projected keys, the key
-    (``k`` float32); per leaf of 24 to 47 nodes, two boxes of ``2 k`` float32 (its own and, on
-    average, an inner one). At d = 4 (keys of 8 coordinates): 8 bytes, at most 2 * 64 / 24 = 5.3
+    (``k`` float32); per leaf of 24 to 47 nodes (12 to 23 for projected keys: their slots are read
+    from contiguous keys, a smaller leaf reads fewer), two boxes of ``2 k`` float32 (its own and,
+    on average, an inner one). At d = 4 (keys of 8 coordinates): 8 bytes, at most 2 * 64 / 24 = 5.3
     bytes of boxes, and the dirty list's (``6 sqrt(n)`` entries of 36 bytes): under the position's
     own 16 bytes a node from a few thousand nodes on."""
 
@@ -47,6 +48,7 @@ class NodeTree:
         self.B = min(KEY_BLOCKS, blocks)  # the blocks in a key
         self.kc = min(COMPONENTS, dim) if self.projected else dim  # a block's coordinates in a key
         self.k = self.B * self.kc
+        self.leaf = LEAF_PROJECTED if self.projected else LEAF  # nodes a leaf holds at least, when built
         self.n_at = 0  # nodes when the directions were computed (0: never)
         self.n_built = 0  # nodes at the last build
         self.A = np.zeros((self.B, self.kc if self.projected else 0, dim), np.float64)
@@ -149,7 +151,7 @@ class NodeTree:
             Y = np.zeros((n, self.k), np.float32)
             Y[inside] = self.keys[:, slot[inside]].transpose(1, 0, 2).reshape(-1, self.k)
             Y[~inside] = self.dkeys[-2 - slot[~inside]]
-        self.depth = int(math.floor(math.log2(n / LEAF))) if n >= 2 * LEAF else 0
+        self.depth = int(math.floor(math.log2(n / self.leaf))) if n >= 2 * self.leaf else 0
         L = 1 << self.depth
         if self.lo.shape[0] != 2 * L - 1:
             self.lo = np.zeros((2 * L - 1, self.k), np.float32)
@@ -204,7 +206,7 @@ class NodeTree:
         """Node j's key as it should be (None if the stored copy differs, or ``maxnorm`` misses it)."""
         want = np.zeros(self.k, np.float32)
         norm = self.maxnorm.copy()
-        key_of(j, *nodes, self.A, norm, want)
+        key_of(j, *nodes, self.A, norm, want)  # type: ignore[call-arg]
         if (norm > self.maxnorm).any() or (stored is not None and not np.array_equal(stored, want)):
             return None
         return want

@@ -182,8 +182,8 @@ def _reach0(best3, alpha, norms, maxnorm):
 
 
 @numba.njit(cache=True)
-def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, snode, keys, dirty, dkeys, n_dirty,
-                depth, best):  # fmt: skip
+def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, snode, keys, dirty, dkeys,
+                n_dirty, depth, best):  # fmt: skip
     """The two best of every node into ``best`` = [b1, b2, d1, d2] (which may hold candidates):
     the dirty nodes, then the tree depth first, nearer child first, every box and key tested
     against the second best so far (see above), which only falls."""
@@ -200,7 +200,9 @@ def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, sno
             return
     g = np.empty(B)
     d = w.shape[1]
-    near = np.empty(lstart[-1] + 1 if depth == 0 else 2 * LEAF_MAX, np.int64)  # a leaf's members within the bar
+    near = np.empty(
+        lstart[-1] + 1 if depth == 0 else 2 * LEAF_MAX, np.int64
+    )  # a leaf's members within the bar
     for m in range(n_dirty):
         if _key_bound(y, dkeys, m, g, alpha, norms, maxnorm, projected) <= best[3]:
             consider(dirty[m], T, w, ctx32, ctx16, half, alpha, best)

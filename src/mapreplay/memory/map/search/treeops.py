@@ -10,7 +10,8 @@ import numpy as np
 
 from mapreplay.memory.map.search.tree import key_of
 
-LEAF = 24  # a leaf holds LEAF to 2 LEAF - 1 nodes when the tree is built (tree.LEAF_MAX at most)
+LEAF = 24  # a leaf holds LEAF to 2 LEAF - 1 nodes when the tree is built (tree.LEAF_MAX at most)...
+LEAF_PROJECTED = 12  # ...and for projected keys (on the tasks' maps 10-30 % faster than 24)
 
 
 @numba.njit(cache=True)
