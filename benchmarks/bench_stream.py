@@ -272,7 +272,11 @@ def main(argv: list[str] | None = None) -> int:
         warm.cells.tree_from = 64
     for i in range(min(n, 300)):
         warm.add(stream[0][i], stream[1][i], stream[2][i], float(stream[3][i]), float(stream[4][i]))
-    brute(np.zeros((warm.K + 1, warm.state_dim)), *warm._nodes(), warm.alpha, len(warm))
+    T0 = np.zeros((warm.K + 1, warm.state_dim))
+    brute(T0, *warm._nodes(), warm.alpha, len(warm))
+    if bmus is not None:  # (its own entry, called from here: compiled or loaded now, not timed)
+        kargs = warm._kernel_args()
+        bmus(T0, *warm._nodes(), warm.alpha, len(warm), False, kargs[3], kargs[4])
     if "1" in args.passes:
         add_vs_fifo(stream, n, args)
     if "2" in args.passes:
