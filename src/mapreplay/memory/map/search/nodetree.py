@@ -51,7 +51,9 @@ class NodeTree:
         self.leaf = LEAF_PROJECTED if self.projected else LEAF  # nodes a leaf holds at least, when built
         self.n_at = 0  # nodes when the directions were computed (0: never)
         self.n_built = 0  # nodes at the last build
-        self.A = np.zeros((self.B, self.kc if self.projected else 0, dim), np.float64)
+        # the projections (B, kc, dim) come with the first build: none until then (a map of 65,536-d
+        # states would hold 8 MB of zeros for a tree it may never build)
+        self.A = np.zeros((self.B, 0, dim), np.float64)
         self.maxnorm = np.zeros(self.B, np.float64)
         self.depth = 0
         self.lo = self.hi = np.zeros((1, self.k), np.float32)
