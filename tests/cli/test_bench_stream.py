@@ -36,18 +36,25 @@ def test_stream_from_a_fifo_file(tmp_path, capsys):
                  "--habituation-threshold", "1.0", "--every", "2"]) == 0  # fmt: skip
     out = capsys.readouterr().out
     lines = out.splitlines()
-    assert lines[0].endswith("3 transitions, d=2, A=1, a_T=0.55, h_T=1.0")
-    rows = [line.split() for line in lines[2:4]]
+    assert lines[0].endswith("3 transitions, d=2, A=1, a_T=0.55, h_T=1.0, contexts float32")
     counts = _node_counts()  # two starting nodes, state 0 won by one of them, then a node each
     assert counts == [3, 4, 6]
+    assert lines[2].startswith("1. add, GWR-R against the FIFO")
+    assert lines[3].split() == ["inputs", "nodes", "cells", "GWR-R", "add", "FIFO", "add", "ratio"]
+    rows = [line.split() for line in lines[4:6]]  # every 2 inputs, and the last: inputs, nodes, cells
+    assert [tuple(r[:3]) for r in rows] == [("2", "4", "1"), ("3", "6", "1")]
+    assert lines[6].startswith("all 3: GWR-R add") and "FIFO add" in lines[6] and "map 6 nodes" in lines[6]
+    # pass 2, a second map fed the same transitions: the same nodes; no search timed below 10k nodes
+    assert lines[8].startswith("2. where the time goes")
+    rows = [line.split() for line in lines[10:12]]
     assert [(r[0], r[1]) for r in rows] == [("2", "4"), ("3", "6")]
-    assert "final map 6 nodes" in lines[4] and "FIFO" in lines[4]
+    assert [r[7] for r in rows] == ["0", "0"]  # searches timed
 
 
 def test_habituation_threshold_defaults_to_the_maps(tmp_path, capsys):
     """The default h_T is GWRReplay's (0.8), as in bench_overhead.py and `mapreplay train`."""
     assert main(["bench", "stream", str(_fifo_file(tmp_path))]) == 0
-    assert capsys.readouterr().out.splitlines()[0].endswith("a_T=0.55, h_T=0.8")
+    assert capsys.readouterr().out.splitlines()[0].endswith("a_T=0.55, h_T=0.8, contexts float32")
 
 
 def test_a_file_without_a_stream_is_refused(tmp_path, capsys):
