@@ -30,6 +30,8 @@ from mapreplay.plots.forgetting import TASK_A, TASK_B, run_figures, task_runs
 from mapreplay.plots.tables import last_steps_mean
 
 FIGURE = "fig6_budget"
+GOAL_KEPT = 0.9  # the goal (issue 23): task A's return kept, end / switch ...
+GOAL_TASK_B = 1277  # ... and task B's at the end, the 20k FIFO's mean in Table 5
 TABLE_FILE = "table6_budget.csv"
 DIVERSITY = "batch_diversity"
 MEASURES = ("final_bytes", "task_a_at_switch", "task_a_end", "kept", "task_b_end", "task_a_last",
@@ -171,18 +173,27 @@ def write(runs: list[Run], table: pd.DataFrame, root: Path, out: Path) -> tuple[
     t6 = table6(selected, label_map(table), root)
     write_csv(t6, out / TABLE_FILE)
     envs = sorted(t6["env"].unique(), key=env_key)
-    fig, axes = plt.subplots(1, len(envs), figsize=(6.4 * len(envs), 4.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(envs), figsize=(9.0 * len(envs), 4.8), squeeze=False)
     for ax, env in zip(axes[0], envs, strict=True):
         e = t6[t6["env"] == env]
         palette = colors(list(e["setting"]))
         for _, r in e.iterrows():
             ax.errorbar(r["kept_mean"], r["task_b_end_mean"], xerr=r["kept_std"], yerr=r["task_b_end_std"],
                         marker="o", capsize=3, color=palette[r["setting"]], label=r["setting"])  # fmt: skip
+        # the goal of the budget test (docs/FORGETTING.md): keep 0.9 of task A, learn task B as the 20k FIFO
+        ax.axvline(GOAL_KEPT, color="0.5", lw=0.8, ls="--")
+        ax.axhline(
+            GOAL_TASK_B,
+            color="0.5",
+            lw=0.8,
+            ls="--",
+            label=f"goal: kept ≥ {GOAL_KEPT}, task B ≥ {GOAL_TASK_B:,}",
+        )
         ax.set_title(env, fontsize=10, loc="left")
         ax.set_xlabel("task A kept at the end (end / at the switch)")
         ax.set_ylabel("task B return at the end")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.suptitle("One byte budget: keeping task A and learning task B (mean ± std over seeds)")
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))  # beside: no point hidden
+    fig.suptitle("One byte budget: task A kept and task B learned\n(mean ± std over seeds)", fontsize=11)
     fig.tight_layout()
     return save_figure(fig, out, FIGURE), [TABLE_FILE], markdown(t6)
