@@ -63,6 +63,16 @@ class Inputs(NodeStorage):
 
     action_dim: int
 
+    def __getstate__(self) -> dict[str, Any]:
+        """A pickled map (SB3 pickles its replay buffer) leaves out what is derived from its
+        tables: the compiled entry point (a closure pickle cannot take) and the tuple of table
+        views, which would come back as copies no longer shared with the tables."""
+        state = self.__dict__.copy()
+        state["_args"] = state["_step"] = None
+        if "_nodes_cache" in state:
+            state["_nodes_cache"] = None
+        return state
+
     # the thresholds, as the kernel reads them (the coverage memory lowers a_T as it merges)
     a_T = property(lambda self: float(self._consts[A_T]), lambda self, v: self._consts.__setitem__(A_T, v))
     h_T = property(lambda self: float(self._consts[H_T]), lambda self, v: self._consts.__setitem__(H_T, v))
