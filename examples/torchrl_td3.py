@@ -265,8 +265,19 @@ def main(cfg: Config) -> None:
     # what the tests read: the buffer used and what it holds
     print(
         f"done: memory={cfg.memory} buffer={type(replay_buffer).__name__} len={len(replay_buffer)} "
-        f"frames={collected_frames} updates={update_counter}"
+        f"frames={collected_frames} updates={update_counter} bytes={buffer_bytes(replay_buffer)}"
     )
+
+
+def buffer_bytes(replay_buffer: TensorDictReplayBuffer | GWRReplayBuffer) -> int:
+    """What the buffer holds, in bytes: the map's ``nbytes``, or the tensors of TorchRL's storage
+    (all its rows, allocated at the first write)."""
+    if isinstance(replay_buffer, GWRReplayBuffer):
+        return int(replay_buffer.nbytes)
+    storage = replay_buffer.storage
+    if not getattr(storage, "initialized", True) or getattr(storage, "_storage", None) is None:
+        return 0
+    return int(sum(x.numel() * x.element_size() for x in storage._storage.values(True, True)))
 
 
 if __name__ == "__main__":

@@ -64,5 +64,10 @@ def test_a_short_run_with_each_memory(memory, buffer, size):
     assert out.returncode == 0, out.stderr[-3000:]
     lines = out.stdout.strip().splitlines()
     # 250 updates: one a frame from the 100th (5 batches of 50); one evaluation, at 300 frames
-    assert lines[-1] == f"done: memory={memory} buffer={buffer} len={size} frames=300 updates=250"
+    done, _, held = lines[-1].rpartition(" bytes=")
+    assert done == f"done: memory={memory} buffer={buffer} len={size} frames=300 updates=250"
+    if memory == "gwr":
+        assert int(held) > 0  # the map's nbytes
+    else:  # TorchRL's storage: 200 rows, each at least a transition's float32 fields (4 + 1 + 4 + 1)
+        assert int(held) % 200 == 0 and int(held) // 200 >= 4 * (4 + 1 + 4 + 1)
     assert sum("eval/reward=" in line for line in lines) == 1
