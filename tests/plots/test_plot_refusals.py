@@ -323,7 +323,11 @@ def test_a_600k_row_metrics_csv_is_read_into_the_columns_plot_needs(tmp_path):
         f"rc = main(['plot', {str(tmp_path / 'runs')!r}, '--out', {str(tmp_path / 'out')!r}]); "
         "print(rc, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)"
     )
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    # one malloc arena and one thread for numpy's BLAS: the RSS then counts what the plot holds,
+    # not how a loaded machine interleaved threads' allocations (it read 1.3 GB once, beside three
+    # training runs, where 530 MB is the same plot alone)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path), "MALLOC_ARENA_MAX": "1",
+           "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}  # fmt: skip
     done = subprocess.run(
         [sys.executable, "-c", script], capture_output=True, text=True, timeout=600, env=env
     )
