@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+import mapreplay
 from mapreplay.cli import main as cli_main
 from mapreplay.experiments.results import load_run
 from mapreplay.plots.make import PLOTTED
@@ -317,22 +318,36 @@ def test_a_600k_row_metrics_csv_is_read_into_the_columns_plot_needs(tmp_path):
         "batch_diversity": last,
     }
     # the whole plot, in a process of its own: it took 2 GB and 190 s of CPU here; now about
-    # 600 MB (240 of them the imports) and 16 s, the figures drawing each long curve's envelope
+    # 530 MB (about 240 of them the imports) and 16 s, the figures drawing each long curve's
+    # envelope. The process gets a clean environment (the package's folder as its only path, one
+    # malloc arena, one BLAS thread), so that what the suite ran before cannot change what it
+    # measures (inheriting the suite's environment, it read 1.3 GB in CI where 530 MB alone), and
+    # the plot's own growth is read beside the total: the peak after the imports, then at the end
     script = (
-        "import resource, sys; from mapreplay.cli import main; "
+        "import resource; import matplotlib.pyplot, pandas; import mapreplay.plots.make; "
+        "from mapreplay.cli import main; "
+        "before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024; "
         f"rc = main(['plot', {str(tmp_path / 'runs')!r}, '--out', {str(tmp_path / 'out')!r}]); "
-        "print(rc, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)"
+        "print(rc, before, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)"
     )
-    # one malloc arena and one thread for numpy's BLAS: the RSS then counts what the plot holds,
-    # not how a loaded machine interleaved threads' allocations (it read 1.3 GB once, beside three
-    # training runs, where 530 MB is the same plot alone)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path), "MALLOC_ARENA_MAX": "1",
-           "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}  # fmt: skip
+    env = {
+        "PATH": os.environ.get("PATH", "/usr/bin:/bin"),
+        "HOME": os.environ.get("HOME", str(tmp_path)),
+        "TMPDIR": str(tmp_path),
+        "PYTHONPATH": str(Path(mapreplay.__file__).resolve().parents[1]),
+        "MPLBACKEND": "Agg",
+        "MALLOC_ARENA_MAX": "1",
+        "OMP_NUM_THREADS": "1",
+        "OPENBLAS_NUM_THREADS": "1",
+        "MKL_NUM_THREADS": "1",
+    }
     done = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, timeout=600, env=env
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=600, env=env, cwd=tmp_path
     )
-    rc, rss = done.stdout.split("\n")[-2].split()
-    assert rc == "0" and int(rss) < 2**30, (done.stdout, done.stderr[-2000:])
+    rc, before, rss = done.stdout.split("\n")[-2].split()
+    assert rc == "0", (done.stdout, done.stderr[-2000:])
+    # the plot's own growth (16 MB here; 1.5 GB before the typed reader), and the whole process
+    assert int(rss) - int(before) < 2**29 and int(rss) < 2**31, (before, rss)
     runs = pd.read_csv(tmp_path / "out" / "runs.csv")
     assert list(runs["evaluations"]) == [n] and list(runs["final_nodes"]) == [(n - 1) % 5000]
     curves = pd.read_csv(tmp_path / "out" / "curves.csv")
