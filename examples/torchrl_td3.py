@@ -9,7 +9,7 @@ this project's memories: TorchRL's ``sota-implementations/td3`` (its ``td3.py``,
 
 ::
 
-    python examples/torchrl_td3.py --env-name HalfCheetah-v5 --memory gwr --activation-threshold 0.55
+    python examples/torchrl_td3.py --env-name HalfCheetah-v5 --memory gwr --activation-threshold 0.15
 
 Logging is printed (the sota script's logger backends are left out); evaluation runs every
 ``eval_iter`` frames with the deterministic policy.
@@ -65,6 +65,9 @@ class Config:
     prefetch: int = 3
     activation_threshold: float = 0.95
     """gwr: the map's insertion threshold a_T"""
+    habituation_threshold: float = 1.0
+    """gwr: the map's habituation threshold h_T. 1, as the paper's a_T sweeps hold it (and the
+    project's HalfCheetah runs): at GWRReplay's default 0.8 TD3 did not learn (docs/torchrl.md)"""
     # optim
     utd_ratio: float = 1.0
     gamma: float = 0.99
@@ -122,6 +125,7 @@ def make_replay_buffer(cfg: Config) -> TensorDictReplayBuffer | GWRReplayBuffer:
             device=cfg.device,
             seed=cfg.seed,
             activation_threshold=cfg.activation_threshold,
+            habituation_threshold=cfg.habituation_threshold,
         )
     writer = {
         "tensordict": None,

@@ -71,3 +71,40 @@ def test_a_short_run_with_each_memory(memory, buffer, size):
     else:  # TorchRL's storage: 200 rows, each at least a transition's float32 fields (4 + 1 + 4 + 1)
         assert int(held) % 200 == 0 and int(held) // 200 >= 4 * (4 + 1 + 4 + 1)
     assert sum("eval/reward=" in line for line in lines) == 1
+
+
+def _example_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("torchrl_td3_example", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # the dataclass looks its module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_map_gets_both_thresholds_and_h_t_defaults_to_1():
+    """--habituation-threshold reaches the map; its default is 1, as in the paper's a_T sweeps
+    (at GWRReplay's 0.8, TD3 on HalfCheetah did not learn: docs/torchrl.md)."""
+    import torch
+    from tensordict import TensorDict
+
+    example = _example_module()
+    assert example.Config().habituation_threshold == 1.0
+    cfg = example.Config(memory="gwr", activation_threshold=0.5, habituation_threshold=0.7, seed=3)
+    rb = example.make_replay_buffer(cfg)
+    td = TensorDict(
+        {
+            "observation": torch.zeros(2, 3),
+            "action": torch.zeros(2, 1),
+            "next": {
+                "observation": torch.ones(2, 3),
+                "reward": torch.zeros(2, 1),
+                "done": torch.zeros(2, 1, dtype=torch.bool),
+            },
+        },
+        batch_size=[2],
+    )
+    rb.extend(td)
+    assert (rb.memory.a_T, rb.memory.h_T) == (0.5, 0.7)
