@@ -87,24 +87,12 @@ def _example_module():
 def test_the_map_gets_both_thresholds_and_h_t_defaults_to_1():
     """--habituation-threshold reaches the map; its default is 1, as in the paper's a_T sweeps
     (at GWRReplay's 0.8, TD3 on HalfCheetah did not learn: docs/torchrl.md)."""
-    import torch
-    from tensordict import TensorDict
+    from torchrl_batches import batch
 
     example = _example_module()
     assert example.Config().habituation_threshold == 1.0
     cfg = example.Config(memory="gwr", activation_threshold=0.5, habituation_threshold=0.7, seed=3)
     rb = example.make_replay_buffer(cfg)
-    td = TensorDict(
-        {
-            "observation": torch.zeros(2, 3),
-            "action": torch.zeros(2, 1),
-            "next": {
-                "observation": torch.ones(2, 3),
-                "reward": torch.zeros(2, 1),
-                "done": torch.zeros(2, 1, dtype=torch.bool),
-            },
-        },
-        batch_size=[2],
-    )
+    td = batch([[0, 0], [1, 1]], [[1, 1], [2, 2]], [0, 0], [0, 0], [False, False])
     rb.extend(td)
     assert (rb.memory.a_T, rb.memory.h_T) == (0.5, 0.7)
