@@ -39,5 +39,8 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_memory.py
 
+# numba caches each kernel beside its source, keyed on that file alone: a kernel whose callee (in
+# another file) was edited keeps its old compiled code until its own cache goes (benchmarks/README.md)
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info
+	find src -name '*.nbi' -delete -o -name '*.nbc' -delete

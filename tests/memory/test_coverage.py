@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mapreplay import CoverageReplay, MemoryFileError
+from mapreplay.memory.coverage.sizes import BRUTE_NODES
 
 
 def test_two_far_clusters_keep_the_exact_rows_by_hand():
@@ -118,6 +119,25 @@ def test_the_same_seed_and_inputs_give_the_same_memory_and_batches():
     assert all(np.array_equal(x, y) for x, y in zip(a.sample(64), b.sample(64)))
     assert np.array_equal(a.node_of_rows(), b.node_of_rows())
     assert not all(np.array_equal(x, y) for x, y in zip(a.sample(64), c.sample(64)))
+
+
+def test_the_map_is_searched_by_brute_force_and_keeps_what_its_cells_would(tmp_path):
+    # brute force below BRUTE_NODES nodes (the cells prune little on a small reserved map): the
+    # same exact search, so the same rows, nodes and file as a map searched through its cells
+    fast, cells = (CoverageReplay(3, 2, capacity=160, seed=4) for _ in range(2))
+    cells.map._brute_below = 0
+    assert fast.map._brute_below == BRUTE_NODES
+    for tr in _stream(1500, 3):
+        fast.add(*tr)
+        cells.add(*tr)
+    assert fast.merges > 0 and fast.merges == cells.merges
+    assert np.array_equal(fast.node_of_rows(), cells.node_of_rows())
+    assert np.array_equal(fast.map.positions, cells.map.positions)
+    fast.save(tmp_path / "f.npz")
+    cells.save(tmp_path / "c.npz")
+    with np.load(tmp_path / "f.npz") as f, np.load(tmp_path / "c.npz") as c:
+        assert f.files == c.files and all(np.array_equal(f[k], c[k]) for k in f.files)
+    assert CoverageReplay.load(tmp_path / "c.npz").map._brute_below == BRUTE_NODES
 
 
 @pytest.mark.parametrize("sampling", ["row", "node"])

@@ -683,3 +683,26 @@ def test_float16_refuses_states_it_cannot_hold():
 def test_context_dtype_is_checked():
     with pytest.raises(ValueError, match="context_dtype must be one of"):
         GWRReplay(2, 1, context_dtype="bfloat16")  # type: ignore[arg-type]
+
+
+def test_new_tables_go_through_the_dispatcher_until_entry_after_calls():
+    # looking the entry point up types every argument (about 250 us): a map whose tables are
+    # replaced every few inputs (the coverage memory merges) would pay it each time
+    from mapreplay.memory.map.inputs import ENTRY_AFTER
+
+    mem = GWRReplay(2, 1, activation_threshold=1e-9, seed=0)  # no insertion: the tables stay
+    s = np.zeros(2, F32)
+    for t in range(ENTRY_AFTER + 10):
+        s2 = (s + 0.01).astype(F32)
+        mem.add(s, [0.0], s2, 0.0, False)
+        s = s2
+    assert mem._step is not None and len(mem) == 2
+    mem._args = None  # what a growth, a removal or a tree build does
+    calls = []
+    for t in range(ENTRY_AFTER):
+        s2 = (s + 0.01).astype(F32)
+        mem.add(s, [0.0], s2, 0.0, False)  # one kernel call each: the episode goes on
+        calls.append((mem._dispatched, mem._step is None))
+        s = s2
+    assert calls[:-1] == [(k, True) for k in range(1, ENTRY_AFTER)]
+    assert calls[-1] == (ENTRY_AFTER, False)

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from brute import top2
 from mapreplay import GWRReplay
 from mapreplay.memory.map.search import MIN_SPLIT
-from mapreplay.memory.map.search.distance import brute_force
+from mapreplay.memory.map.search.distance import brute_force, distances
 
 F32 = np.float32
 
@@ -46,6 +46,35 @@ def test_brute_force_is_the_two_smallest_by_distance_then_index():
     assert _brute(mem, np.array([[1.0]], F32)) == (2, 0, 0.0)
     assert mem._bmus(np.array([[1.0]], F32)) == (2, 0, 0.0)
     assert mem._bmus(np.array([[-0.5]], F32)) == (1, 4, 0.5)
+
+
+def test_brute_force_without_contexts_takes_the_positions_alone():
+    # K = 0 (the coverage memory's map) has its own pass: by hand, alpha_0 = 1 and a tie
+    mem = GWRReplay(2, 1, context_depth=0)
+    mem._w[:2] = [[3.0, 4.0], [0.0, 0.0]]
+    for x in ([6.0, 8.0], [0.0, 0.0], [3.0, 0.0]):  # nodes 2, 3, 4
+        mem._new_node(np.array(x, F32), np.zeros((0, 2), F32), 0.0)
+    assert list(mem.alpha) == [1.0]
+    # at (0, 0): nodes 1 and 3 at 0 (1 first: ties to the lower index), 4 at 3, 0 at 5, 2 at 10
+    assert _brute(mem, np.array([[0.0, 0.0]], F32)) == (1, 3, 0.0)
+    # at (3, 1): node 4 at 1, node 0 at 3, nodes 1 and 3 at sqrt(10)
+    assert _brute(mem, np.array([[3.0, 1.0]], F32)) == (4, 0, 1.0)
+    assert _brute(mem, np.array([[6.0, 9.0]], F32)) == (2, 0, 1.0)
+
+
+@pytest.mark.parametrize("d", [1, 3, 18])
+def test_brute_force_without_contexts_is_the_general_distance_bit_for_bit(d):
+    # the same float64 sums as node_dist's, so the same two nodes and the same distance, ties included
+    rng = np.random.default_rng(d)
+    mem = GWRReplay(d, 1, context_depth=0)
+    for _ in range(300):
+        mem._new_node(rng.normal(size=d).astype(F32), np.zeros((0, d), F32), 0.0)
+    mem._w[7] = mem._w[3]  # a tie
+    for q in range(60):
+        x = mem._w[3] if q % 5 == 0 else (mem._w[q] + rng.normal(scale=0.1, size=d)).astype(F32)
+        T = x[None].astype(np.float64)
+        want = top2(distances(T, *mem._nodes(), mem.alpha, np.arange(len(mem))), None)
+        assert _brute(mem, x[None]) == want
 
 
 def test_exact_on_a_200k_node_map():

@@ -70,7 +70,7 @@ class GWRReplay(Inputs):
     """
 
     KIND = "mapreplay.GWRReplay"
-    _brute_below = 0  # maps smaller than this are searched by brute force (tests set it)
+    _brute_below = 0  # maps smaller than this are searched by brute force (tests; the coverage map)
 
     def __init__(
         self,
@@ -288,9 +288,9 @@ class GWRReplay(Inputs):
         (:mod:`mapreplay.memory.map.search` says how, and why it is exact; ``add`` searches in
         :func:`~mapreplay.memory.map.step.step`, the same way)."""
         T = target.astype(np.float64)
+        if self.n < self._brute_below:  # as add's kernel: brute force below this many nodes
+            return brute_force(T, *self._nodes(), self.alpha, self.n)
         b, s, dist, _ = self.cells.search(T, self._nodes(), self.alpha)
-        if self.n < self._brute_below:  # tests compare the two
-            b, s, dist = brute_force(T, *self._nodes(), self.alpha, self.n)
         return b, s, dist
 
     # =========================================================================================

@@ -36,7 +36,13 @@ from mapreplay.memory.base import (
 )
 from mapreplay.memory.checks import check_capacity, check_dim
 from mapreplay.memory.coverage.node_rows import NodeRows
-from mapreplay.memory.coverage.sizes import check_max_nodes, default_max_nodes, new_map, reserved_sizes
+from mapreplay.memory.coverage.sizes import (
+    brute_search,
+    check_max_nodes,
+    default_max_nodes,
+    new_map,
+    reserved_sizes,
+)
 from mapreplay.memory.gwr import GWRReplay
 from mapreplay.memory.map import gwr_file
 
@@ -284,7 +290,7 @@ class CoverageChoice:
             {"cov_order": (size,), "cov_count": (n,), "cov_nearest": (n,), "cov_nearest_dist": (n,)},
             {"cov_order": i64, "cov_count": i64, "cov_nearest": i64, "cov_nearest_dist": np.float64},
         )
-        self.map = gwr_file.read(GWRReplay, path, f, map_meta, self.map.reserved)
+        self.map = brute_search(gwr_file.read(GWRReplay, path, f, map_meta, self.map.reserved))
         self.map.a_T = a_T
         index = NodeRows(self.capacity, self.map.nodes.capacity, size)
         order, count = arrays["cov_order"], arrays["cov_count"]

@@ -16,6 +16,7 @@ ROWS_PER_NODE = 16  # max_nodes = capacity // 16 by default
 EDGES_PER_NODE = 2  # neighbourhood edge records reserved a node; past them the oldest edge goes
 NODES_PER_CELL = 8  # search cells reserved: one per 8 nodes
 NEAREST_NBYTES = 4 + 8  # a node's nearest other node (int32) and its distance (float64)
+BRUTE_NODES = 16_384  # the map is searched by brute force below this many nodes (brute_search)
 
 
 def default_max_nodes(capacity: int) -> int:
@@ -81,11 +82,24 @@ def new_map(
     state_dim: int, seed: Any = 0, activation_threshold: float = 1.0, habituation_threshold: float = 0.8
 ) -> GWRReplay:
     # plain GWR (no contexts): a state's region is where it lies, not how the agent got there
-    return GWRReplay(
-        state_dim,
-        1,
-        activation_threshold=activation_threshold,
-        habituation_threshold=habituation_threshold,
-        context_depth=0,
-        seed=seed,
+    return brute_search(
+        GWRReplay(
+            state_dim,
+            1,
+            activation_threshold=activation_threshold,
+            habituation_threshold=habituation_threshold,
+            context_depth=0,
+            seed=seed,
+        )
     )
+
+
+def brute_search(m: GWRReplay) -> GWRReplay:
+    """``m`` searched by brute force while it has fewer than :data:`BRUTE_NODES` nodes (the same
+    nodes as its cells find: both are exact). The map has no contexts, so a pass over its
+    positions is contiguous (about 17 ns a node at d = 18), and its reserved cells, never split
+    once all are in use, prune little: at 40,000 rows (2,500 nodes) ``add`` took 119 us by brute
+    force against 354 us through the cells on bench_memory's walk, and 79 against 112 on
+    HalfCheetah's states. The cells are kept up to date all the same (they are in the file)."""
+    m._brute_below = BRUTE_NODES
+    return m

@@ -21,6 +21,11 @@ from mapreplay.memory.map.storage import NodeStorage
 
 _NO_TRANSITIONS = np.zeros(0, np.int32)  # uniform-node keeps no transition index
 SCRATCH = 256  # the kernel's scratch: a BMU's neighbours, and the other ends of its pruned edges
+# calls through numba's dispatcher, after the tables were replaced, before the entry point is looked
+# up: the look-up types every argument in Python (about 250 us), the dispatcher about 5 us a call
+# more than the entry point, and a map that merges or removes nodes often (the coverage memory's)
+# replaces its tables every few inputs
+ENTRY_AFTER = 64
 
 
 def entry_point(call: tuple) -> Any:
@@ -102,10 +107,11 @@ class Inputs(NodeStorage):
             (S.src_list, S.trans_src if S.per_transition else _NO_TRANSITIONS, S.meta),
             self._scratch,
         )
-        self._step = None
+        self._step, self._dispatched = None, 0
         return self._args
 
     _python_only = False  # every input the Python way (tests compare the two)
+    _dispatched = 0  # calls through the dispatcher since the tables were last replaced
 
     def _input(self, x: np.ndarray, ch: Chain, link: tuple[np.ndarray, float, float] | None) -> None:
         if self._python_only:
@@ -144,9 +150,11 @@ class Inputs(NodeStorage):
                 self._consts32,
                 *args,
             )
-        if self._step is None:  # the first call with these tables: numba picks (or compiles) the kernel
+        if self._step is None:  # new tables: numba's dispatcher picks (or compiles) the kernel
             status, b, s, dist, node, due = step(*call)
-            self._step = entry_point(call)
+            self._dispatched += 1
+            if self._dispatched >= ENTRY_AFTER:
+                self._step = entry_point(call)
         else:  # later ones skip the dispatcher's typing of ~50 arguments: the types are the same
             status, b, s, dist, node, due = self._step(*call)
         self.last_bmus = (b, s, dist)  # (what learn() callers read)
