@@ -100,6 +100,7 @@ def brute_search(m: GWRReplay) -> GWRReplay:
     positions is contiguous (about 17 ns a node at d = 18), and its reserved cells, never split
     once all are in use, prune little: at 40,000 rows (2,500 nodes) ``add`` took 119 us by brute
     force against 354 us through the cells on bench_memory's walk, and 79 against 112 on
-    HalfCheetah's states. The cells are kept up to date all the same (they are in the file)."""
+    HalfCheetah's states; at 200,000 rows (12,500 nodes) the two tie (391 us). The cells are kept
+    up to date all the same (they are in the file)."""
     m._brute_below = BRUTE_NODES
     return m
