@@ -692,14 +692,14 @@ def test_new_tables_go_through_the_dispatcher_until_entry_after_calls():
 
     mem = GWRReplay(2, 1, activation_threshold=1e-9, seed=0)  # no insertion: the tables stay
     s = np.zeros(2, F32)
-    for t in range(ENTRY_AFTER + 10):
+    for _ in range(ENTRY_AFTER + 10):
         s2 = (s + 0.01).astype(F32)
         mem.add(s, [0.0], s2, 0.0, False)
         s = s2
     assert mem._step is not None and len(mem) == 2
     mem._args = None  # what a growth, a removal or a tree build does
     calls = []
-    for t in range(ENTRY_AFTER):
+    for _ in range(ENTRY_AFTER):
         s2 = (s + 0.01).astype(F32)
         mem.add(s, [0.0], s2, 0.0, False)  # one kernel call each: the episode goes on
         calls.append((mem._dispatched, mem._step is None))
