@@ -686,7 +686,7 @@ def test_context_dtype_is_checked():
 
 
 def test_new_tables_go_through_the_dispatcher_until_entry_after_calls():
-    # looking the entry point up types every argument (about 250 us): a map whose tables are
+    # looking the entry point up types every argument (about 1 ms): a map whose tables are
     # replaced every few inputs (the coverage memory merges) would pay it each time
     from mapreplay.memory.map.inputs import ENTRY_AFTER
 

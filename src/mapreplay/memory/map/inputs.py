@@ -22,9 +22,9 @@ from mapreplay.memory.map.storage import NodeStorage
 _NO_TRANSITIONS = np.zeros(0, np.int32)  # uniform-node keeps no transition index
 SCRATCH = 256  # the kernel's scratch: a BMU's neighbours, and the other ends of its pruned edges
 # calls through numba's dispatcher, after the tables were replaced, before the entry point is looked
-# up: the look-up types every argument in Python (about 250 us), the dispatcher about 5 us a call
-# more than the entry point, and a map that merges or removes nodes often (the coverage memory's)
-# replaces its tables every few inputs
+# up: the look-up types every argument in Python (0.8-1.7 ms here, beside training runs), the
+# dispatcher costs about 4 us a call more than the entry point, and a map that merges or removes
+# nodes often (the coverage memory's, one input in nine) replaces its tables every few inputs
 ENTRY_AFTER = 64
 
 
