@@ -77,6 +77,84 @@ def test_brute_force_without_contexts_is_the_general_distance_bit_for_bit(d):
         assert _brute(mem, x[None]) == want
 
 
+def _map_of(points: np.ndarray) -> GWRReplay:
+    n, d = points.shape
+    mem = GWRReplay(d, 1, context_depth=0)
+    mem._w[:2] = points[:2]
+    for x in points[2:]:
+        mem._new_node(x, np.zeros((0, d), F32), 0.0)
+    return mem
+
+
+def test_the_float32_filter_keeps_nodes_within_float32s_rounding_of_the_second_best():
+    # 18-d nodes at (1 + k 2^-23, 1, ..., 1) from an input at 0, in a shuffled order: their sums
+    # of squares, 18 + k 2^-22 and up, are one float32 value to within its rounding (its step at
+    # 18 is 2^-19), and distinct in float64; the filter must skip neither of the two best
+    order = [7, 2, 11, 0, 9, 5, 3, 10, 1, 6, 4, 8]
+    points = np.ones((12, 18), F32)
+    points[:, 0] = [F32(1.0 + k * 2.0**-23) for k in order]
+    mem = _map_of(points)
+    x = np.zeros((1, 18), F32)
+    assert _brute(mem, x) == (3, 8, math.sqrt(18.0))  # k = 0 (index 3), then k = 1 (index 8)
+    points[10, 0] = F32(1.0)  # k = 0 twice (indices 3 and 10): the tie goes to the lower index
+    mem = _map_of(points)
+    assert _brute(mem, x) == (3, 10, math.sqrt(18.0))
+    T = x.astype(np.float64)
+    assert _brute(mem, x) == top2(distances(T, *mem._nodes(), mem.alpha, np.arange(12)), None)
+
+
+def test_the_float32_filter_keeps_a_best_node_whose_estimate_rounds_up():
+    # from 0, node 2 at x = 1 + 2049 2^-23 has the sum x^2 = 1 + 4098.5005 2^-23, which float32
+    # rounds up to 1 + 4099 2^-23; nodes 0 and 1 (x, +-2^-13) come first at 1 + 4098.6255 2^-23,
+    # below that estimate: a bound at the second best's sum itself would skip the best node
+    x = F32(1.0 + 2049 * 2.0**-23)
+    mem = _map_of(np.array([[x, 2.0**-13], [x, -(2.0**-13)], [x, 0.0]], F32))
+    assert _brute(mem, np.zeros((1, 2), F32)) == (2, 0, float(x))
+    # the same below float32's normal range: x^2 = 0.6 2^-149 rounds up to 2^-149, nodes 0 and 1
+    # at 0.72 2^-149 round to it too; only the filter's allowance for underflow keeps node 2
+    best, worse = F32(1.0954 * 2.0**-75), F32(1.2 * 2.0**-75)
+    mem = _map_of(np.array([[worse], [-worse], [best]], F32))
+    assert _brute(mem, np.zeros((1, 1), F32)) == (2, 0, float(best))
+
+
+def test_the_float32_filter_never_skips_an_estimate_that_overflowed():
+    # differences past float32's range: the float32 sums are inf, the float64 ones are not
+    big = F32(3e38)
+    mem = _map_of(np.array([[-big, 0.0], [0.0, 0.0], [big, big], [-big, -big]], F32))
+    b = float(big)
+    # at (big, 0): nodes 1 and 2 at big (a tie: 1 first), node 0 at 2 big (inf in float32)
+    assert _brute(mem, np.array([[big, 0.0]], F32)) == (1, 2, b)
+    assert _brute(mem, np.array([[-big, -big]], F32)) == (3, 0, 0.0)  # then node 0 at big
+    # at (big, -big): node 1 at sqrt(2) big, nodes 2 and 3 at 2 big, node 0 at sqrt(5) big
+    assert _brute(mem, np.array([[big, -big]], F32)) == (1, 2, math.sqrt(b * b + b * b))
+
+
+def test_the_float32_filter_is_not_used_for_an_input_float32_cannot_hold():
+    # t = 1 + 0.5000001 u (u = 2^-23) rounds to 1 + u in float32, which is nearer node 3 (1 + u)
+    # than node 2 (1); nodes 0 and 1 (1 + u, +-d) come first, a little farther than node 2.
+    # Measured from the rounded input, node 2 would look four times farther than it is and be
+    # skipped; the filter is only used where the input is float32 values
+    u = 2.0**-23
+    t = np.array([[1.0 + 0.5000001 * u, 0.0]])
+    dy = F32(math.sqrt(3e-7) * u)  # node 0's sum, 0.4999999^2 u^2 + dy^2, exceeds node 2's
+    mem = _map_of(np.array([[1 + u, dy], [1 + u, -dy], [1.0, 0.0], [1 + u, 0.0]], F32))
+    assert brute_force(t, *mem._nodes(), mem.alpha, 4) == (3, 2, float(1 + u) - t[0, 0])
+
+
+@pytest.mark.parametrize("scale", [1e-42, 1e-20, 1.0])
+def test_the_float32_filter_is_exact_for_tiny_values_and_inputs_outside_float32(scale):
+    # subnormal squares (1e-42: float32's estimates are 0 or rounded to its least step), and an
+    # input with more bits than float32 holds (the filter is then not used): always the general pass
+    rng = np.random.default_rng(0)
+    points = (rng.integers(-3, 4, size=(40, 5)) * scale).astype(F32)
+    mem = _map_of(points)
+    for q in range(40):
+        x = points[q] + (rng.integers(-1, 2, size=5) * scale).astype(F32) if q % 2 else points[q]
+        for T in (x[None].astype(np.float64), x[None].astype(np.float64) * (1 + 2.0**-40)):
+            want = top2(distances(T, *mem._nodes(), mem.alpha, np.arange(40)), None)
+            assert brute_force(T, *mem._nodes(), mem.alpha, 40) == want
+
+
 def test_exact_on_a_200k_node_map():
     """Nodes placed straight into the map (a random walk with contexts), 200k of them: the
     search against brute force on queries near and far from the nodes."""

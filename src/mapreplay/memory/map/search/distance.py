@@ -79,25 +79,68 @@ def brute_force(T, w, ctx32, ctx16, half, alpha, n):
     return b1, b2, d1
 
 
+FILTER_DIM = 100_000  # the float32 filter of _brute_positions up to this d (its error bound's range)
+
+
+@numba.njit(cache=True, fastmath={"reassoc", "contract"})
+def _sum_sq32(t32, w, j):
+    """``sum_i (t32_i - w_ji)^2`` in float32, in any order (vectorised): the filter's estimate,
+    within ``(d + 3) 2^-24`` of the true sum relatively, plus ``(d + 3) 2^-149`` (underflow); an
+    overflow gives inf."""
+    s = np.float32(0.0)
+    for i in range(w.shape[1]):
+        x = t32[i] - w[j, i]
+        s += x * x
+    return s
+
+
 @numba.njit(cache=True)
 def _brute_positions(T, w, alpha0, n):
     """:func:`brute_force` of a map without contexts (K = 0: the coverage memory's), the same
     arithmetic as :func:`node_dist` with no limit (float64 differences of the float32 positions,
     squared and summed in order, rooted, weighted; ``0.0 + x`` is ``x``) without its per-block
-    and per-coordinate branches: about 3x faster a node (an 18-d map: 17 ns against 58)."""
+    and per-coordinate branches, and only for the nodes that pass a float32 filter.
+
+    **The filter, and why it stays exact.** Where the input is made of float32 values (a state,
+    or a node's position) each node's sum of squares is first estimated in float32, summed in any
+    order (so vectorised): ``|e - S| <= g S + a`` for the true sum ``S``, with ``g = γ_{d+3}``
+    (one rounding in each difference, square and sum; Higham, Lemma 3.1) and ``a = (d + 3) 2^-149``
+    (underflow). A node whose estimate exceeds ``B = (s_2 + a) (1 + g) / (1 - g) (1 + 1e-8) + a``,
+    ``s_2`` the float64 sum of the running second best, has ``S > s_2 (1 + 1e-8)``, so its float64
+    sum (within ``(d + 2) 2^-53 < 1e-10`` of ``S``) exceeds ``s_2`` by more than a relative
+    ``9e-9``, and its rooted, weighted distance exceeds the second best's even after rounding:
+    it is neither of the two best (the second best only falls), and skipping it changes nothing.
+    An estimate that overflowed is never skipped. An 18-d map: about 5 ns a node against 17."""
     d = w.shape[1]
     t = T[0]
+    t32 = np.empty(d, np.float32)
+    exact32 = d <= FILTER_DIM
+    for i in range(d):
+        t32[i] = np.float32(t[i])
+        exact32 = exact32 and np.float64(t32[i]) == t[i]
+    g = (d + 3) * 2.0**-24 / (1.0 - (d + 3) * 2.0**-24)
+    a = (d + 3) * 2.0**-149
+    grow = (1.0 + g) / (1.0 - g) * (1.0 + 1e-8)
     b1, b2, d1, d2 = -1, -1, math.inf, math.inf
+    s1, s2, bound = math.inf, math.inf, math.inf
     for j in range(n):
+        if exact32:
+            e = np.float64(_sum_sq32(t32, w, j))
+            if e > bound and e < math.inf:
+                continue
         s = 0.0
         for i in range(d):
             diff = t[i] - np.float64(w[j, i])
             s += diff * diff
         dist = alpha0 * math.sqrt(s)
         if dist < d1:
-            b2, d2, b1, d1 = b1, d1, j, dist
+            b2, d2, s2 = b1, d1, s1
+            b1, d1, s1 = j, dist, s
         elif dist < d2:
-            b2, d2 = j, dist
+            b2, d2, s2 = j, dist, s
+        else:
+            continue
+        bound = (s2 + a) * grow + a
     return b1, b2, d1
 
 
