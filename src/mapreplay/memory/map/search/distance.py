@@ -110,11 +110,11 @@ def _brute_positions(T, w, alpha0, n):
     sum (within ``(d + 2) 2^-53 < 1e-10`` of ``S``) exceeds ``s_2`` by more than a relative
     ``9e-9``, and its rooted, weighted distance exceeds the second best's even after rounding:
     it is neither of the two best (the second best only falls), and skipping it changes nothing.
-    An estimate that overflowed is never skipped. With denormals flushed to zero (as ``train``
-    runs), a term below float32's normal range becomes 0 (the estimate falls: fewer nodes are
-    skipped), subnormal coordinates read as 0 move a term above it by a relative 2^-60 at most
-    (far inside the 1e-8), and a skipped node's sum, above ``a``, is far from float64's
-    subnormals. An 18-d map: about 5 ns a node against 17."""
+    An estimate that overflowed is never skipped. Were denormals flushed to zero (``train``
+    flushes them for DDPG's update only), a term below float32's normal range would become 0
+    (the estimate falls: fewer nodes skipped), subnormal coordinates read as 0 would move a term
+    above it by a relative 2^-60 at most (far inside the 1e-8), and a skipped node's sum, above
+    ``a``, is far from float64's subnormals. An 18-d map: about 5 ns a node against 17."""
     d = w.shape[1]
     t = T[0]
     t32 = np.empty(d, np.float32)
