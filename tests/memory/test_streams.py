@@ -49,8 +49,11 @@ def test_the_search_is_brute_force_on_recorded_streams(task):
         if ch is not None and ch.last is not None and np.array_equal(ch.last, S[i]):
             T = np.concatenate([S2[i][None], ch.context]).astype(np.float64)
             args = m._kernel_args()
-            got = bmus(T, *m._nodes(), m.alpha, len(m), False, args[3], args[4])
-            assert got == brute_force(T, *m._nodes(), m.alpha, len(m)), f"input {i}"
+            want = brute_force(T, *m._nodes(), m.alpha, len(m))
+            # no hint, the chain's previous BMU (the step's hint), any node, and len(m) (ignored)
+            for hint in (-1, ch.prev, (i * 7919) % (len(m) + 1)):
+                got = bmus(T, *m._nodes(), m.alpha, len(m), False, args[3], args[4], hint)
+                assert got == want, f"input {i}, hint {hint}"
             checked += m.cells.tree.active
         m.add(S[i], A[i], S2[i], float(R[i]), bool(term[i]))
     assert checked > len(S) // 4  # (the rest through the cells, before the tree is built)

@@ -199,6 +199,39 @@ def test_a_search_reads_the_dirty_nodes_and_the_leaves_within_the_bar():
     assert run()[0] == brute_force(T, *nodes, alpha, n)[:2]
 
 
+def test_a_search_started_from_any_node_gives_the_same_two_ties_to_the_lower_index():
+    """x = (100.5, 0) lies halfway between nodes 100 and 101 and 1.5 from 99 and 102: the answer
+    is (100, 101) at 0.5 wherever the search starts (the step starts from the previous BMU):
+    from nothing, the higher of the tie, the lower, a far node, and both far ends; with nodes 0
+    to 3 dirty (the oldest of the dirty list; the newest are read first), the same."""
+    n = 200
+    w, nodes, t = _line(n)
+    alpha = np.ones(1)
+    T = np.array([[100.5, 0.0]])
+
+    def run(start):
+        best = np.array([-1.0, -1.0, np.inf, np.inf])
+        for j in start:
+            consider(j, T, *nodes, alpha, best)
+        tree_search(T, *nodes, alpha, t.A, t.maxnorm, t.lo, t.hi, t.lstart, t.snode, t.keys, t.dirty, t.dkeys,
+                    t.n_dirty, t.depth, best)  # fmt: skip
+        return (int(best[0]), int(best[1])), (best[2], best[3])
+
+    starts = [(), (101,), (100,), (7,), (0, n - 1), (101, 100), (102, 99)]
+    for start in starts:
+        assert run(start) == ((100, 101), (0.5, 0.5)), start
+    for m, j in enumerate((0, 1, 2, 3)):  # dirty: out of their slots, keys copied
+        t.snode[t.spos[j]] = -1
+        t.spos[j], t.dirty[m], t.dkeys[m, :2] = -2 - m, j, w[j]
+    t.meta[0] = 4
+    for start in starts:
+        assert run(start) == ((100, 101), (0.5, 0.5)), start
+    w[2] = t.dkeys[2, :2] = (100.5, 0.0)  # a dirty node moved to the input itself, then a tie with it
+    assert run((101,)) == ((2, 100), (0.0, 0.5))
+    w[3] = t.dkeys[3, :2] = (100.5, 0.0)
+    assert run((3,)) == ((2, 3), (0.0, 0.0))
+
+
 def test_build_puts_every_node_in_one_slot_of_a_leaf_inside_every_box_above():
     rng = np.random.default_rng(6)
     n, k = 500, 3

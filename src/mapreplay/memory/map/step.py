@@ -33,7 +33,7 @@ from mapreplay.memory.map.neighbours import (
 from mapreplay.memory.map.samplers import link_source
 from mapreplay.memory.map.search.cells import MIN_SPLIT, link, nearest_cell, search_cells, split
 from mapreplay.memory.map.search.cells import moved as cells_moved
-from mapreplay.memory.map.search.distance import brute_force, next_context
+from mapreplay.memory.map.search.distance import brute_force, consider, next_context
 from mapreplay.memory.map.search.index import MIN_CELLS, POOR_CELLS
 from mapreplay.memory.map.search.nodetree import DIRTY, DIRTY_AT, NODES_AT, POOR, SEARCHES, WINDOW
 from mapreplay.memory.map.search.tree import tree_search
@@ -58,15 +58,19 @@ def isqrt(n):
 
 
 @numba.njit(cache=True)
-def bmus(T, w, ctx32, ctx16, half, alpha, n, brute, cells, tree):
+def bmus(T, w, ctx32, ctx16, half, alpha, n, brute, cells, tree, hint=-1):
     """Line 5: the two best nodes and the best's distance, by brute force, through the node tree
-    or through the cells (the map's search; :mod:`~mapreplay.memory.map.search`)."""
+    or through the cells (the map's search; :mod:`~mapreplay.memory.map.search`). The tree's
+    search starts from node ``hint`` (the chain's previous BMU, -1: none): on a trajectory it is
+    near the input, so it lowers the bar before the search starts (exact either way)."""
     centres, radii, head, nxt, count, moves, cell_of, cmeta = cells
     A, maxnorm, lo, hi, lstart, snode, spos, keys, dirty, dkeys, tmeta, depth = tree
     if brute:
         return brute_force(T, w, ctx32, ctx16, half, alpha, n)
     if len(spos):
         best = np.array([-1.0, -1.0, math.inf, math.inf])
+        if 0 <= hint < n:
+            consider(hint, T, w, ctx32, ctx16, half, alpha, best)
         tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, snode, keys, dirty, dkeys,
                     tmeta[DIRTY], depth, best)  # fmt: skip
         return int(best[0]), int(best[1]), best[2]
@@ -147,7 +151,7 @@ def step(x, C, has_link, action, reward, done, prev, consts, consts32, nodes, co
     target[0] = x
     target[1:] = C
     T = target.astype(np.float64)
-    b, s, dist = bmus(T, w, ctx32, ctx16, half, alpha, n, consts[BRUTE] != 0, cells, tree)  # line 5
+    b, s, dist = bmus(T, w, ctx32, ctx16, half, alpha, n, consts[BRUTE] != 0, cells, tree, prev)  # line 5
     scratch[0] = 0
     h_b = np.float64(h[b])
     habituated = h_b < consts[H_T] if consts[STRICT] else h_b <= consts[H_T]

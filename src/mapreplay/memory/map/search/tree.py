@@ -184,9 +184,13 @@ def _reach0(best3, alpha, norms, maxnorm):
 @numba.njit(cache=True)
 def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, snode, keys, dirty, dkeys,
                 n_dirty, depth, best):  # fmt: skip
-    """The two best of every node into ``best`` = [b1, b2, d1, d2] (which may hold candidates):
-    the dirty nodes, then the tree depth first, nearer child first, every box and key tested
-    against the second best so far (see above), which only falls."""
+    """The two best of every node into ``best`` = [b1, b2, d1, d2] (which may hold candidates:
+    the map's step puts the chain's previous BMU there, near the input on a trajectory): the dirty
+    nodes, newest first, then the tree depth first, nearer child first, every box and key tested
+    against the second best so far (see above), which only falls. The order nodes are measured in
+    changes what is pruned, never the result: a node within the final second best is within every
+    earlier one, so it is measured, and :func:`consider` is a total order (ties to the lower index)
+    that measuring a node twice leaves as it was."""
     projected = A.shape[1] > 0
     B = maxnorm.shape[0]
     y, norms = input_key(T, A, B)
@@ -203,7 +207,7 @@ def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, sno
     near = np.empty(
         lstart[-1] + 1 if depth == 0 else 2 * LEAF_MAX, np.int64
     )  # a leaf's members within the bar
-    for m in range(n_dirty):
+    for m in range(n_dirty - 1, -1, -1):  # the newest first: nearest the latest inputs, they lower the bar soonest
         if _key_bound(y, dkeys, m, g, alpha, norms, maxnorm, projected) <= best[3]:
             consider(dirty[m], T, w, ctx32, ctx16, half, alpha, best)
     L = 1 << depth
