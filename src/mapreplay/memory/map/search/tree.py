@@ -207,7 +207,8 @@ def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, sno
     near = np.empty(
         lstart[-1] + 1 if depth == 0 else 2 * LEAF_MAX, np.int64
     )  # a leaf's members within the bar
-    for m in range(n_dirty - 1, -1, -1):  # the newest first: nearest the latest inputs, they lower the bar soonest
+    # the newest first: nearest the latest inputs, they lower the bar soonest
+    for m in range(n_dirty - 1, -1, -1):
         if _key_bound(y, dkeys, m, g, alpha, norms, maxnorm, projected) <= best[3]:
             consider(dirty[m], T, w, ctx32, ctx16, half, alpha, best)
     L = 1 << depth
