@@ -26,9 +26,9 @@ exact), so bounds stay tight at O(1) amortised cost per move; a cell that outgro
 ``sqrt(N) / 2`` members (at least 32) is split in two around its two farthest members.
 
 Cost: one pass over the cells' centres (a few sqrt(N) of them, the position block of each) and the
-members of the few cells the bound cannot rule out, instead of a pass over all N positions (where
-more than a sixty-fourth of the cells stay open, :mod:`~mapreplay.memory.map.search.projection`'s node bound
-instead).
+members of the few cells the bound cannot rule out, instead of a pass over all N positions. Where
+the cells are seen to prune little (the states agents visit), the map is searched through its node
+tree instead (:mod:`~mapreplay.memory.map.search.tree`).
 """
 
 from __future__ import annotations

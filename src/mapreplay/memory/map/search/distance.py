@@ -3,7 +3,7 @@ node tables (positions ``w`` float32; contexts float32, or float16 given by thei
 
 ``dist_j = sum_k alpha_k ||T_k - v_{j,k}||`` (Eq. 1's distance, Euclidean, not squared) with
 ``v_{j,0} = w_j`` and ``v_{j,k} = c_{j,k}``, summed block by block in float64. The search
-(:mod:`~mapreplay.memory.map.search`, :mod:`~mapreplay.memory.map.search.projection`) keeps a running top two,
+(:mod:`~mapreplay.memory.map.search`: the cells, the node tree) keeps a running top two,
 ``best = [b1, b2, d1, d2]``, with ties to the lower index as brute force.
 """
 
