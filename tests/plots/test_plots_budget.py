@@ -80,6 +80,8 @@ def test_table6_by_hand(out: Path) -> None:
     )
     assert cov["t_task_b_end"] == pytest.approx(40 / math.sqrt(200))
     assert res["kept_mean"] == pytest.approx(0.65) and math.isnan(res["t_kept"])  # the reference itself
+    # of the means: the reservoir's end 90 over its switch 150 (not the seeds' 0.8 and 0.5 averaged)
+    assert res["kept_of_means"] == pytest.approx(0.6) and cov["kept_of_means"] == pytest.approx(0.9)
     assert res["diversity_mean"] == pytest.approx((2.5 + 2.0) / 2)
     assert math.isnan(t.loc["baseline", "budget"])  # the unbounded FIFO joins, with no budget
 
@@ -89,7 +91,8 @@ def test_the_report_and_figure(out: Path) -> None:
     text = (out / "report.md").read_text()
     assert "## Forgetting at one byte budget" in text
     assert "Welch's t against reservoir 0.003 MB float16" in text
-    assert "| coverage 0.003 MB float16 | 2 | " in text and "| 0.90 ± 0.07 |" in text
+    assert "| coverage 0.003 MB float16 | 2 | " in text and "| 0.90 ± 0.07 | 0.90 |" in text
+    assert "| 0.65 ± 0.21 | 0.60 |" in text  # the reservoir: kept, then kept of the means
 
 
 def test_nothing_without_a_budget(tmp_path: Path) -> None:

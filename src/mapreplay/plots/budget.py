@@ -3,7 +3,9 @@ on a task-switching environment whose memories were given ``capacity_bytes``.
 
 - Table 6 (``table6_budget.csv``, and in ``report.md``): per environment and memory (setting),
   mean ± std over seeds (sample std, n − 1): the bytes at the end (and the most any seed held,
-  beside the budget), task A's return at the switch and at the end, the fraction kept, task B's
+  beside the budget), task A's return at the switch and at the end, the fraction kept (each
+  seed's end / switch, averaged; and of the means, task A's mean at the end over its mean at the
+  switch, which a seed that barely learned task A cannot inflate), task B's
   return at the end, both tasks' mean over the last 20k steps (:func:`~mapreplay.plots.tables.
   last_steps_mean`), the batch diversity (the mean over a run's evaluations), and Welch's t of
   the fraction kept and of task B at the end against the reference memory: the float16 reservoir
@@ -110,6 +112,10 @@ def table6(runs: list[Run], labels: dict[str, str], root: Path) -> pd.DataFrame:
                                    "final_bytes_max": max(f["final_bytes"] for f in figs)}  # fmt: skip
             for key in MEASURES:
                 row[f"{key}_mean"], row[f"{key}_std"], row[f"{key}_n"] = mean_std([f[key] for f in figs])
+            # the fraction kept of the means: one seed that barely learned task A (a small return at
+            # the switch) cannot make it large, as it can the mean of the seeds' fractions
+            a_end, a_switch = row["task_a_end_mean"], row["task_a_at_switch_mean"]
+            row["kept_of_means"] = a_end / a_switch if a_switch > 0 else math.nan
             row["reference"] = ref or ""
             for key in ("kept", "task_b_end"):
                 t, df = welch([f[key] for f in figs], [f[key] for f in ref_figs]) if label != ref else (
@@ -138,7 +144,7 @@ def markdown(table: pd.DataFrame) -> str:
                 str(r["setting"]), str(r["seeds"]),
                 f"{r['final_bytes_mean']:,.0f} (max {r['final_bytes_max']:,.0f})",
                 fmt_pm(r["task_a_at_switch_mean"], r["task_a_at_switch_std"], 0),
-                fmt_pm(r["task_a_end_mean"], r["task_a_end_std"], 0), kept,
+                fmt_pm(r["task_a_end_mean"], r["task_a_end_std"], 0), kept, fmt_num(r["kept_of_means"], 2),
                 fmt_pm(r["task_b_end_mean"], r["task_b_end_std"], 0),
                 fmt_pm(r["task_a_last_mean"], r["task_a_last_std"], 0),
                 fmt_pm(r["task_b_last_mean"], r["task_b_last_std"], 0),
@@ -146,7 +152,8 @@ def markdown(table: pd.DataFrame) -> str:
                 fmt_num(r["t_kept"], 2), fmt_num(r["t_task_b_end"], 2),
             ])  # fmt: skip
         header = ["Memory", "Seeds", "Bytes at the end (mean, max)", "Task A at the switch",
-                  "Task A at the end", "Task A kept", "Task B at the end", "Task A, last 20k",
+                  "Task A at the end", "Task A kept", "Task A kept, of the means", "Task B at the end",
+                  "Task A, last 20k",
                   "Task B, last 20k", "Batch diversity", "Welch t, kept", "Welch t, task B"]  # fmt: skip
         ref = t["reference"].iloc[0] or "none"
         parts += [
