@@ -12,6 +12,8 @@ $(STAMP): pyproject.toml Makefile
 	# torch first, pinned: a bare `torch` requirement would pull a multi-GB CUDA build.
 	$(BIN)/python -m pip install --quiet torch==2.13.0
 	$(BIN)/python -m pip install --quiet -e ".[dev,sweep,sb3,tensorboard,torchrl]"
+	# the map's numba kernels, compiled once and cached (else a first run's `add` times it)
+	$(BIN)/python -c "from mapreplay.memory.warm import compile_kernels as c; print(f'numba kernels ready ({c():.0f} s)')"
 	touch $(STAMP)
 
 setup: $(STAMP)

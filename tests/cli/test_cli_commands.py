@@ -143,6 +143,7 @@ def test_compare_runs_both_memories_as_train_would(tmp_path: Path, capsys: Any) 
         (alone,) = (tmp_path / memory).iterdir()
         assert results(run) == results(alone), memory  # the same run, seeded the same
     assert "GWR-R/FIFO" in out and "both runs side by side took" in out
+    assert out.index("the map's kernels ready") < out.index("gwr  step       0")  # compiled first
 
 
 def test_compare_stopped_saves_both_runs_and_says_how_to_resume(tmp_path: Path) -> None:

@@ -181,6 +181,10 @@ class Compare(TrainConfig):
             f"a_T {cfg.gwr.activation_threshold}; runs in {cfg.runs_dir}/",
             flush=True,
         )
+        from mapreplay.memory.warm import compile_kernels
+
+        # compiled here, once, not inside GWR-R's timed `add` (cached: about a second)
+        print(f"mapreplay compare: the map's kernels ready ({compile_kernels():.0f} s)", flush=True)
         t0 = time.perf_counter()
         seen = dict.fromkeys(COMPARED, 0)
 
