@@ -3,8 +3,8 @@
 The map's kernels (one compiled input, the cells, the node tree, the samplers, the coverage
 memory's brute-force pass) are compiled on their first call and cached beside their source (or in
 numba's user cache where that is not writable), so only the first run after an install pays for
-it: about 40 s on one idle core of this project's machine, and more beside other jobs (95 s
-beside three). Inside a run that time would be counted as the memory's ``add``, and a first
+it: 90 to 109 s on this project's 2-core machine beside two training runs (measured; about a
+second once cached). Inside a run that time would be counted as the memory's ``add``, and a first
 ``mapreplay compare`` would report GWR-R's memory time several times what it is from then on.
 ``make setup`` and ``mapreplay compare`` call this first, so what they time is the memory."""
 

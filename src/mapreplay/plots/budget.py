@@ -153,8 +153,8 @@ def markdown(table: pd.DataFrame) -> str:
             ])  # fmt: skip
         header = ["Memory", "Seeds", "Bytes at the end (mean, max)", "Task A at the switch",
                   "Task A at the end", "Task A kept", "Task A kept, of the means", "Task B at the end",
-                  "Task A, last 20k",
-                  "Task B, last 20k", "Batch diversity", "Welch t, kept", "Welch t, task B"]  # fmt: skip
+                  "Task A, last 20k", "Task B, last 20k", "Batch diversity", "Welch t, kept",
+                  "Welch t, task B"]  # fmt: skip
         ref = t["reference"].iloc[0] or "none"
         parts += [
             f"Table 6: {env}, every memory at one byte budget (mean ± std over seeds, sample std "
