@@ -12,7 +12,7 @@ import pytest
 
 from mapreplay.cli import main as cli_main
 from mapreplay.experiments.results import load_run
-from mapreplay.plots.budget import budget_runs, mean_std, welch
+from mapreplay.plots.budget import budget_runs, kept_of_means, mean_std, welch
 from run_fixtures import fifo_run, make_run
 
 matplotlib.use("Agg")
@@ -61,6 +61,19 @@ def test_welch_by_hand():
     )
     assert mean_std([1.0, 3.0, NAN]) == (2.0, math.sqrt(2.0), 2)
     assert math.isnan(mean_std([5.0])[1])
+
+
+def test_kept_of_means_by_hand():
+    def seed(end: float, switch: float) -> dict[str, float]:
+        return {"task_a_end": end, "task_a_at_switch": switch}
+
+    # (90 + 30) / (100 + 200): the means' ratio, not the fractions' mean (0.9 + 0.15) / 2
+    assert kept_of_means([seed(90, 100), seed(30, 200)]) == pytest.approx(0.4)
+    # a seed with no return at the end leaves both means: 90 / 100, not 90 / ((100 + 300) / 2)
+    assert kept_of_means([seed(90, 100), seed(NAN, 300)]) == pytest.approx(0.9)
+    assert kept_of_means([seed(90, 100), seed(50, NAN)]) == pytest.approx(0.9)
+    assert math.isnan(kept_of_means([seed(NAN, 100)]))
+    assert math.isnan(kept_of_means([seed(10, -50), seed(10, 0)]))  # no task A learned: no fraction
 
 
 def test_table6_by_hand(out: Path) -> None:

@@ -85,6 +85,19 @@ def welch(a: list[float], b: list[float]) -> tuple[float, float]:
     return float(t), float(df)
 
 
+def kept_of_means(figs: list[dict[str, float]]) -> float:
+    """Task A's mean return at the end over its mean at the switch, over the seeds that have both
+    (finite): one seed that barely learned task A (a small return at the switch) cannot make it
+    large, as it can the mean of the seeds' fractions. NaN without such a seed, or when the mean at
+    the switch is not positive."""
+    both = [(f["task_a_end"], f["task_a_at_switch"]) for f in figs]
+    both = [(e, s) for e, s in both if math.isfinite(e) and math.isfinite(s)]
+    if not both:
+        return math.nan
+    a_end, a_switch = (float(np.mean(v)) for v in zip(*both, strict=True))
+    return a_end / a_switch if a_switch > 0 else math.nan
+
+
 def reference_label(labels: list[str]) -> str | None:
     """The memory the others are tested against: the float16 reservoir, else a reservoir."""
     for want in (lambda s: s.startswith("reservoir") and "float16" in s, lambda s: s.startswith("reservoir")):
@@ -112,10 +125,7 @@ def table6(runs: list[Run], labels: dict[str, str], root: Path) -> pd.DataFrame:
                                    "final_bytes_max": max(f["final_bytes"] for f in figs)}  # fmt: skip
             for key in MEASURES:
                 row[f"{key}_mean"], row[f"{key}_std"], row[f"{key}_n"] = mean_std([f[key] for f in figs])
-            # the fraction kept of the means: one seed that barely learned task A (a small return at
-            # the switch) cannot make it large, as it can the mean of the seeds' fractions
-            a_end, a_switch = row["task_a_end_mean"], row["task_a_at_switch_mean"]
-            row["kept_of_means"] = a_end / a_switch if a_switch > 0 else math.nan
+            row["kept_of_means"] = kept_of_means(figs)
             row["reference"] = ref or ""
             for key in ("kept", "task_b_end"):
                 t, df = welch([f[key] for f in figs], [f[key] for f in ref_figs]) if label != ref else (
