@@ -22,6 +22,7 @@ import numba
 import numpy as np
 
 from mapreplay.memory.base import grown
+from mapreplay.memory.draws import LIMIT, below, generator_pointers
 from mapreplay.memory.map.edges import SlabGraph
 from mapreplay.memory.map.nodes import FIRST_CAPACITY
 
@@ -40,6 +41,11 @@ class Sampler:
     def __init__(self, node_capacity: int):
         self.src_list = np.zeros(node_capacity, np.int32)
         self.meta = np.zeros(2, np.int64)  # the sources listed; (edge-count) the transitions listed
+        self._pointers: tuple[np.random.Generator, int, int] | None = None  # (rng, its addresses)
+
+    def __getstate__(self) -> dict:
+        # a generator's addresses hold in this process only: an unpickled copy finds its own
+        return {**self.__dict__, "_pointers": None}
 
     n_src = property(lambda self: int(self.meta[0]), lambda self, v: self.meta.__setitem__(0, v))
 
@@ -83,13 +89,38 @@ class Sampler:
 
     def draw(self, rng: np.random.Generator, size: int) -> np.ndarray:
         """The source nodes of ``size`` transitions (the map has at least one)."""
+        pool = self._pool()
+        return pool[rng.integers(0, len(pool), size=size)]
+
+    def _pool(self) -> np.ndarray:
+        """What a source is drawn uniformly from."""
         raise NotImplementedError
 
     def draw_edges(self, rng: np.random.Generator, T: SlabGraph, size: int) -> tuple[np.ndarray, np.ndarray]:
         """``size`` transitions of the temporal edges ``T``: their sources (:meth:`draw`) and
         the slots in ``T`` of their edges ``s -> s'``: successor j of s with probability
         ``T^C[s,j] / sum_i T^C[s,i]``, one integer below that sum drawn for each (none when
-        every source has one edge)."""
+        every source has one edge).
+
+        Drawn in one compiled call (:mod:`~mapreplay.memory.draws`): the same integers, in the
+        same order, as :meth:`draw` and ``rng.integers(0, totals)``, so the same batches and the
+        same generator state after."""
+        pool, count = self._pool(), T.data["count"]
+        if len(pool) > LIMIT:  # numpy's 64-bit draw: left to numpy
+            return self._draw_edges_numpy(rng, T, size)
+        if self._pointers is None or self._pointers[0] is not rng:
+            self._pointers = (rng, *generator_pointers(rng))
+        _, fn, state = self._pointers
+        src, slots, totals, done = _draw_edges(fn, state, pool, T.start, T.deg, count, size)
+        if done:
+            return src, slots
+        # an edge count above LIMIT: the sources are drawn, numpy draws the rest as it would have
+        return src, _successors(src, T.start, T.deg, count, rng.integers(0, totals))
+
+    def _draw_edges_numpy(
+        self, rng: np.random.Generator, T: SlabGraph, size: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`draw_edges` in numpy calls (the integers every compiled draw equals)."""
         src = self.draw(rng, size)
         count = T.data["count"]
         totals, width = _slab_totals(src, T.start, T.deg, count)
@@ -132,8 +163,8 @@ class UniformNode(Sampler):
 
     mode = "uniform-node"
 
-    def draw(self, rng: np.random.Generator, size: int) -> np.ndarray:
-        return self.src_list[rng.integers(0, self.n_src, size=size)]
+    def _pool(self) -> np.ndarray:
+        return self.src_list[: self.n_src]
 
 
 class EdgeCount(Sampler):
@@ -179,9 +210,9 @@ class EdgeCount(Sampler):
         ts = self._trans_src[: self.n]
         ts[ts == old] = new
 
-    def draw(self, rng: np.random.Generator, size: int) -> np.ndarray:
+    def _pool(self) -> np.ndarray:
         # a node drawn in proportion to its outgoing count: a uniform linked transition
-        return self._trans_src[rng.integers(0, self.n, size=size)]
+        return self._trans_src[: self.n]
 
     def used_nbytes(self) -> int:
         return (self.n_src + self.n) * 4
@@ -228,6 +259,30 @@ def _slab_totals(src, start, deg, count):
         totals[b] = t
         width = max(width, deg[s])
     return totals, width
+
+
+@numba.njit(cache=True)
+def _draw_edges(fn, state, pool, start, deg, count, size):
+    """:meth:`Sampler.draw_edges` in one call: ``size`` sources uniform over ``pool``, then, unless
+    every one has a single edge, one integer below each one's count total (in that order, as
+    numpy draws them), and the slots. ``done`` is False when some total exceeds ``LIMIT``: the
+    sources are drawn and nothing else, and ``totals`` are given for numpy to draw from."""
+    src = np.empty(size, np.int64)
+    for b in range(size):
+        src[b] = pool[below(fn, state, len(pool))]
+    totals, width = _slab_totals(src, start, deg, count)
+    slots = np.empty(size, np.int64)
+    if width == 1:
+        for b in range(size):
+            slots[b] = start[src[b]]
+        return src, slots, totals, True
+    for b in range(size):
+        if totals[b] > LIMIT:
+            return src, slots, totals, False
+    u = np.empty(size, np.int64)
+    for b in range(size):
+        u[b] = below(fn, state, totals[b])
+    return src, _successors(src, start, deg, count, u), totals, True
 
 
 @numba.njit(cache=True)

@@ -1,0 +1,6 @@
+# numba.extending's intrinsic, typed as the njit decorators are: the kernel it makes is called
+# with the arguments its codegen takes (the typing context is numba's, not the caller's).
+from typing import Any
+
+def intrinsic(*args: Any, **kwargs: Any) -> Any: ...
+def __getattr__(name: str) -> Any: ...
