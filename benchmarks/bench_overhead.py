@@ -25,6 +25,8 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import shutil
+import signal
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -66,6 +68,8 @@ def main() -> None:
     cfgs = {memory: TrainConfig(memory=memory, run_name=memory, **common) for memory in ("fifo", "gwr")}
     runs = {}
     if args.side_by_side:
+        # a SIGTERM to this process ends the pool's block, which ends both runs: they do not go on alone
+        signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
         ctx = multiprocessing.get_context("spawn")
         with ctx.Pool(2) as pool:
             done = {m: pool.apply_async(train, (cfg,)) for m, cfg in cfgs.items()}
