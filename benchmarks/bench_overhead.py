@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 
 from mapreplay.cli import print_comparison
+from mapreplay.memory.warm import compile_kernels
 from mapreplay.training.config import TrainConfig
 from mapreplay.training.loop import train
 from mapreplay.training.rundir import read_summary
@@ -65,6 +66,8 @@ def main() -> None:
         runs_dir=str(out),
         progress=args.progress,
     )
+    # numba compiles the map's kernels once and caches them: not inside the first timed `add`
+    print(f"the map's kernels ready ({compile_kernels():.0f} s)", flush=True)
     cfgs = {memory: TrainConfig(memory=memory, run_name=memory, **common) for memory in ("fifo", "gwr")}
     runs = {}
     if args.side_by_side:
