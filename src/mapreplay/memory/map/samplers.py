@@ -271,14 +271,14 @@ def _draw_edges(fn, state, pool, start, deg, count, size):
     for b in range(size):
         src[b] = pool[below(fn, state, len(pool))]
     totals, width = _slab_totals(src, start, deg, count)
-    slots = np.empty(size, np.int64)
     if width == 1:
+        slots = np.empty(size, np.int64)
         for b in range(size):
             slots[b] = start[src[b]]
         return src, slots, totals, True
     for b in range(size):
         if totals[b] > LIMIT:
-            return src, slots, totals, False
+            return src, src, totals, False  # (the second: a placeholder the caller replaces)
     u = np.empty(size, np.int64)
     for b in range(size):
         u[b] = below(fn, state, totals[b])
