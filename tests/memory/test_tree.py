@@ -232,6 +232,31 @@ def test_a_search_started_from_any_node_gives_the_same_two_ties_to_the_lower_ind
     assert run((3,)) == ((2, 3), (0.0, 0.0))
 
 
+def test_a_slot_is_bounded_by_its_first_context_where_positions_do_not_tell():
+    """Every node at the same position (0, 0), node j's first context (j, 0), its second (0, 0):
+    against x = (0, 0) with contexts (30.25, 0), (0, 0), dist_j = |30.25 - j|, and only the first
+    context's term tells nodes apart (the slots' bound takes it where the position's term is
+    within the bar). The answer is (30, 31) at 0.25 and 0.75, from any start, in one leaf (40
+    nodes) and in a tree of 16 leaves (400 nodes)."""
+    for n in (40, 400):
+        w = np.zeros((n, 2), F32)
+        ctx = np.zeros((n, 2, 2), F32)
+        ctx[:, 0, 0] = np.arange(n)
+        nodes = (w, ctx, np.zeros((1, 1, 1), np.uint16), False)
+        t = NodeTree(2, 3, n)
+        t.build(nodes, np.ones(3), n)
+        assert not t.projected and t.k == 4 and t.depth == (0 if n == 40 else 4)
+        T = np.array([[0.0, 0.0], [30.25, 0.0], [0.0, 0.0]])
+        for start in ((), (0,), (n - 1,), (0, n - 1), (31, 30)):
+            best = np.array([-1.0, -1.0, np.inf, np.inf])
+            for j in start:
+                consider(j, T, *nodes, np.ones(3), best)
+            tree_search(T, *nodes, np.ones(3), t.A, t.maxnorm, t.lo, t.hi, t.lstart, t.snode, t.keys,
+                        t.dirty, t.dkeys, t.n_dirty, t.depth, best)  # fmt: skip
+            assert (int(best[0]), int(best[1]), best[2], best[3]) == (30, 31, 0.25, 0.75), (n, start)
+        assert brute_force(T, *nodes, np.ones(3), n) == (30, 31, 0.25)
+
+
 def test_build_puts_every_node_in_one_slot_of_a_leaf_inside_every_box_above():
     rng = np.random.default_rng(6)
     n, k = 500, 3

@@ -9,7 +9,10 @@ position): on the four tasks' maps (a_T 0.96 / 0.55), within the final second-be
 input lie 70 to 212 nodes by their position alone but 4.6 to 8.4 by position and first context.
 Two kinds of key (:class:`~mapreplay.memory.map.search.nodetree.NodeTree` picks one by ``d``):
 
-- **the blocks themselves** (``d <= 8``), read from the node table (no copy is kept);
+- **the blocks themselves** (``d <= 8``), read from the node table (no copy is kept); a leaf's
+  slot is bounded by its position's term, then, if that is within the bar, by the first
+  context's term added (the same two terms ``node_dist`` sums first, so the bound is its partial
+  sum after two blocks);
 - **projected** (``d > 8``): ``fl32(A_b v_{j,b})`` for each block, kept per node, where ``A_b`` has
   ``k = 8`` orthonormal rows (the top principal directions of a sample of the nodes' block b).
   For any ``v``, ``||A_b v|| <= ||v||``, so the bound holds as well.
@@ -28,11 +31,12 @@ search needs; nor does a key whose bound does. *Keys that are the blocks*: bound
 :func:`~mapreplay.memory.map.search.distance.node_dist` computes the same blocks' terms (float64
 differences of float32 values, squared and summed in order, rooted, weighted, added), and a box's
 coordinate gap is at most the member's computed difference, rounding being monotone: a box's or a
-key's computed bound is at most the member's computed ``dist_j``. *Projected keys* carry float32
-rounding: each block's root is taken down by :data:`SLACK` (relative, and per unit of the input's
-and the largest node's norm of that block), ten times the errors (below 1e-6), and a bound must
-exceed the second best by a relative 1e-12. A node skipped is then farther than the second best:
-neither of the two best, ties included.
+key's computed bound is at most the member's computed ``dist_j`` (a slot's is ``node_dist``'s own
+partial sum after one or two blocks: its later terms, never negative, can only add). *Projected
+keys* carry float32 rounding: each block's root is taken down by :data:`SLACK` (relative, and per
+unit of the input's and the largest node's norm of that block), ten times the errors (below
+1e-6), and a bound must exceed the second best by a relative 1e-12. A node skipped is then
+farther than the second best: neither of the two best, ties included.
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ from mapreplay.memory.map.search.distance import block_value, consider
 
 SLACK = 1e-5  # projected keys: relative, and per unit of ||T_b|| + max_j ||v_{j,b}||
 LEAF_MAX = 64  # a leaf holds at most this many slots (treeops.LEAF: 24 to 47 when built)
+SLOT_CONTEXT = True  # keys that are the blocks: a slot's bound takes the first context's term too
 
 
 @numba.njit(cache=True)
@@ -240,12 +245,18 @@ def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, sno
                 continue
             if projected:
                 bound = _slot_bound(y, keys, s, g, reach0, alpha, norms, maxnorm)
-            else:  # the position term, as node_dist computes it
-                acc = 0.0
+            else:  # the key's blocks' terms, as node_dist computes them, the first context's
+                acc = 0.0  # only for a node whose position term is within the bar
                 for c in range(d):
                     diff = T[0, c] - np.float64(w[j, c])
                     acc += diff * diff
                 bound = alpha[0] * math.sqrt(acc)
+                if SLOT_CONTEXT and B > 1 and bound <= best[3]:
+                    acc = 0.0
+                    for c in range(d):
+                        diff = T[1, c] - block_value(w, ctx32, ctx16, half, j, 1, c)
+                        acc += diff * diff
+                    bound += alpha[1] * math.sqrt(acc)
             if bound <= best[3]:
                 near[m] = j
                 m += 1
