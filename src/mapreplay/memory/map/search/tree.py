@@ -50,7 +50,6 @@ from mapreplay.memory.map.search.distance import block_value, consider
 
 SLACK = 1e-5  # projected keys: relative, and per unit of ||T_b|| + max_j ||v_{j,b}||
 LEAF_MAX = 64  # a leaf holds at most this many slots (treeops.LEAF: 24 to 47 when built)
-SLOT_CONTEXT = True  # keys that are the blocks: a slot's bound takes the first context's term too
 
 
 @numba.njit(cache=True)
@@ -245,13 +244,13 @@ def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, sno
                 continue
             if projected:
                 bound = _slot_bound(y, keys, s, g, reach0, alpha, norms, maxnorm)
-            else:  # the key's blocks' terms, as node_dist computes them, the first context's
-                acc = 0.0  # only for a node whose position term is within the bar
+            else:  # node_dist's own first terms: the position's, then (within the bar) the first context's
+                acc = 0.0
                 for c in range(d):
                     diff = T[0, c] - np.float64(w[j, c])
                     acc += diff * diff
                 bound = alpha[0] * math.sqrt(acc)
-                if SLOT_CONTEXT and B > 1 and bound <= best[3]:
+                if B > 1 and bound <= best[3]:
                     acc = 0.0
                     for c in range(d):
                         diff = T[1, c] - block_value(w, ctx32, ctx16, half, j, 1, c)
