@@ -158,10 +158,10 @@ def test_directions_are_orthonormal_even_from_few_or_equal_values():
         np.testing.assert_allclose(A[b] @ A[b].T, np.eye(8), atol=1e-13)
 
 
-def _line(n: int):
-    """n nodes on a line, w_j = (j, 0), no contexts; a tree over them with position keys."""
+def _line(n: int, step: float = 1.0):
+    """n nodes on a line, w_j = (step j, 0), no contexts; a tree over them with position keys."""
     w = np.zeros((n, 2), F32)
-    w[:, 0] = np.arange(n)
+    w[:, 0] = step * np.arange(n)
     nodes = (w, np.zeros((n, 0, 2), F32), np.zeros((1, 1, 1), np.uint16), False)
     tree = NodeTree(2, 1, n)
     tree.build(nodes, np.ones(1), n)
@@ -197,6 +197,35 @@ def test_a_search_reads_the_dirty_nodes_and_the_leaves_within_the_bar():
     t.spos[5], t.dirty[0], t.dkeys[0, :2], t.meta[0] = -2, 5, w[5], 1
     assert run() == ((5, n - 2), (0.125, 0.25))
     assert run()[0] == brute_force(T, *nodes, alpha, n)[:2]
+
+
+def test_a_key_is_ruled_out_by_its_position_gap_only_past_the_bar_whatever_alpha():
+    """Nodes at (2j, 0), x = (200, 0), weight a: node 100 at 0, then 99 and 101 tied at 2a, so 99
+    (the lower index). Started from (100, 101), the bar is 2a before anything is read, and node 99
+    lies exactly on it (its squared gap 4 = (2a / a)^2): a search that rules keys out by their
+    squared position gap must keep it, in a leaf's slot and in the dirty list alike, for a = 0.5
+    and 4."""
+    n = 200
+    w, nodes, t = _line(n, 2.0)
+    T = np.array([[200.0, 0.0]])
+
+    def run(start, a):
+        alpha, best = np.array([a]), np.array([-1.0, -1.0, np.inf, np.inf])
+        for j in start:
+            consider(j, T, *nodes, alpha, best)
+        tree_search(T, *nodes, alpha, t.A, t.maxnorm, t.lo, t.hi, t.lstart, t.snode, t.keys, t.dirty, t.dkeys,
+                    t.n_dirty, t.depth, best)  # fmt: skip
+        return (int(best[0]), int(best[1])), (best[2], best[3])
+
+    for a in (0.5, 4.0):
+        for start in ((100, 101), (101, 100), (), (0,)):
+            assert run(start, a) == ((100, 99), (0.0, 2 * a)), (a, start)
+    t.snode[t.spos[99]] = -1  # node 99 out of its slot and into the dirty list, with its key
+    t.spos[99], t.dirty[0], t.dkeys[0, :2], t.meta[0] = -2, 99, w[99], 1
+    for a in (0.5, 4.0):
+        for start in ((100, 101), (101, 100), ()):
+            assert run(start, a) == ((100, 99), (0.0, 2 * a)), (a, start)
+        assert brute_force(T, *nodes, np.array([a]), n) == (100, 99, 0.0)
 
 
 def test_a_search_started_from_any_node_gives_the_same_two_ties_to_the_lower_index():

@@ -32,10 +32,15 @@ search needs; nor does a key whose bound does. *Keys that are the blocks*: bound
 differences of float32 values, squared and summed in order, rooted, weighted, added), and a box's
 coordinate gap is at most the member's computed difference, rounding being monotone: a box's or a
 key's computed bound is at most the member's computed ``dist_j`` (a slot's is ``node_dist``'s own
-partial sum after one or two blocks: its later terms, never negative, can only add). *Projected
+partial sum after one or two blocks: its later terms, never negative, can only add). A key or a
+slot is first ruled out by its squared position gap alone where that passes the *reach*,
+``((d_2 / alpha_0) (1 + 1e-9))^2``: past it the position's term as computed already exceeds the
+second best ``d_2`` (the widening is far above the rounding of the root and the product), so the
+whole bound would too, and the same keys are ruled out without a root. *Projected
 keys* carry float32 rounding: each block's root is taken down by :data:`SLACK` (relative, and per
 unit of the input's and the largest node's norm of that block), ten times the errors (below
-1e-6), and a bound must exceed the second best by a relative 1e-12. A node skipped is then
+1e-6), and a bound must exceed the second best by a relative 1e-12; their block-0 gap is cut
+the same way, by :func:`_reach0` (that term inverted). A node skipped is then
 farther than the second best: neither of the two best, ties included.
 """
 
@@ -177,6 +182,34 @@ def _slot_bound(y, keys, s, g, reach0, alpha, norms, maxnorm):
 
 
 @numba.njit(cache=True, inline="always")
+def _reach_blocks(best3, alpha0):
+    """Keys that are the blocks: the squared position gap past which the position's term alone,
+    ``alpha_0 sqrt(g)`` as computed, exceeds ``best3`` (widened by a relative 1e-9 over the
+    rounding of the root, the product and this bound's own; inf, no cut, where ``best3`` is not
+    positive and finite or the root would underflow)."""
+    if not (best3 > 0.0 and alpha0 > 0.0):
+        return math.inf
+    r = best3 / alpha0 * (1.0 + 1e-9)
+    return r * r if 1e-150 < r < 1e150 else math.inf
+
+
+@numba.njit(cache=True, inline="always")
+def _reach(best3, alpha, norms, maxnorm, projected):
+    """The squared block-0 gap past which a key's bound exceeds ``best3`` whatever its other blocks."""
+    return _reach0(best3, alpha, norms, maxnorm) if projected else _reach_blocks(best3, alpha[0])
+
+
+@numba.njit(cache=True, inline="always")
+def _gap0(y, keys, s, kc):
+    """A dirty key's squared block-0 gap, as :func:`_key_bound` sums it."""
+    acc = 0.0
+    for c in range(kc):
+        diff = y[c] - np.float64(keys[s, c])
+        acc += diff * diff
+    return acc
+
+
+@numba.njit(cache=True, inline="always")
 def _reach0(best3, alpha, norms, maxnorm):
     """Projected keys: the squared block-0 gap past which block 0's term alone exceeds ``best3``
     (:func:`_bound`'s term, ``alpha_0 (sqrt(g) (1 - S) - S (||T_0|| + M_0)) (1 - 1e-12)``, inverted
@@ -212,9 +245,18 @@ def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, sno
         lstart[-1] + 1 if depth == 0 else 2 * LEAF_MAX, np.int64
     )  # a leaf's members within the bar
     # the newest first: nearest the latest inputs, they lower the bar soonest
+    # each read first by its block-0 gap alone (squared, against the reach: no root), which rules
+    # out the same keys as their whole bound would (the reach is crossed only where that block's
+    # term alone exceeds the bar); most dirty keys are far from the input
+    kc = y.shape[0] // B
+    reach = _reach(best[3], alpha, norms, maxnorm, projected)
     for m in range(n_dirty - 1, -1, -1):
+        g0 = _gap0(y, dkeys, m, kc)
+        if g0 > reach and g0 < math.inf:
+            continue
         if _key_bound(y, dkeys, m, g, alpha, norms, maxnorm, projected) <= best[3]:
             consider(dirty[m], T, w, ctx32, ctx16, half, alpha, best)
+            reach = _reach(best[3], alpha, norms, maxnorm, projected)
     L = 1 << depth
     stack = np.empty(depth + 2, np.int64)
     bounds = np.empty(depth + 2)
@@ -224,7 +266,7 @@ def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, sno
         t = stack[top]
         if bounds[top] > best[3]:
             continue
-        reach0 = _reach0(best[3], alpha, norms, maxnorm) if projected else math.inf
+        reach0 = _reach(best[3], alpha, norms, maxnorm, projected)
         if t < L - 1:
             c1, c2 = 2 * t + 1, 2 * t + 2
             g1 = _box_bound(y, lo, hi, c1, g, alpha, norms, maxnorm, projected)
@@ -249,6 +291,8 @@ def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, sno
                 for c in range(d):
                     diff = T[0, c] - np.float64(w[j, c])
                     acc += diff * diff
+                if acc > reach0:
+                    continue  # its position's term alone exceeds the bar (no root taken)
                 bound = alpha[0] * math.sqrt(acc)
                 if B > 1 and bound <= best[3]:
                     acc = 0.0
