@@ -111,11 +111,10 @@ def input_key(T, A, B):
 
 @numba.njit(cache=True, inline="always")
 def _gap(y, a, b):
-    if y < a:
-        return a - y
-    if y > b:
-        return y - b
-    return 0.0
+    """The distance from ``y`` to ``[a, b]`` (``a <= b``): ``a - y`` below, ``y - b`` above, else 0,
+    without a branch (an input's coordinates fall on either side unpredictably: branches cost a
+    search more than the arithmetic). At most one term is positive, and adding 0 is exact."""
+    return max(a - y, 0.0) + max(y - b, 0.0)
 
 
 @numba.njit(cache=True, inline="always")
