@@ -126,8 +126,7 @@ def _bound(g, alpha, norms, maxnorm, projected):
             if not g[b] < math.inf:
                 continue  # a key that overflowed float32: no bound from it
             r = math.sqrt(g[b]) * (1.0 - SLACK) - SLACK * (norms[b] + maxnorm[b])
-            if r > 0.0:
-                total += alpha[b] * r
+            total += alpha[b] * max(r, 0.0)  # (no branch: r's sign is a coin toss near the input)
         else:
             total += alpha[b] * math.sqrt(g[b])
     return total * (1.0 - 1e-12) if projected else total
