@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from mapreplay import GWRReplay
 from mapreplay.memory.map.search.distance import brute_force, consider
 from mapreplay.memory.map.search.nodetree import NEVER, NodeTree, directions, dirty_limit
-from mapreplay.memory.map.search.tree import tree_search
+from mapreplay.memory.map.search.tree import SLACK, _bound, _slot_bound, tree_search
 from mapreplay.memory.map.search.treeops import LEAF, build
 
 F32 = np.float32
@@ -226,6 +226,35 @@ def test_a_key_is_ruled_out_by_its_position_gap_only_past_the_bar_whatever_alpha
         for start in ((100, 101), (101, 100), ()):
             assert run(start, a) == ((100, 99), (0.0, 2 * a)), (a, start)
         assert brute_force(T, *nodes, np.array([a]), n) == (100, 99, 0.0)
+
+
+def test_a_projected_slot_is_bounded_by_both_blocks_as_a_box_is():
+    """Slot 0's key: block 0 (0, 0), block 1 (0, 1); the input's key (3, 4 | 0, 0), weights 1
+    and 2: squared gaps 25 and 1, so the bound is (5 (1 - S) + 2 (1 - S)) (1 - 1e-12), S the
+    slack, with no norms. A block whose gap overflowed adds nothing, nor one whose slack exceeds
+    its gap (a norm of 1e6 takes 10 off its root of 1). Each equals the boxes' bound of the same
+    gaps."""
+    y = np.array([3.0, 4.0, 0.0, 0.0])
+    keys = np.zeros((2, 3, 2), F32)
+    keys[1, 0] = (0, 1)
+    keys[1, 1] = (np.inf, 0)
+    keys[1, 2] = (0, 1)
+    alpha, zero = np.array([1.0, 2.0]), np.zeros(2)
+    S = SLACK
+    cases = [  # slot, norms, the gaps, the bound
+        (
+            0,
+            zero,
+            (25.0, 1.0),
+            (0.0 + 1.0 * (5.0 * (1.0 - S) - 0.0) + 2.0 * (1.0 * (1.0 - S) - 0.0)) * (1.0 - 1e-12),
+        ),
+        (1, zero, (25.0, np.inf), (0.0 + 1.0 * (5.0 * (1.0 - S) - 0.0)) * (1.0 - 1e-12)),
+        (2, np.array([0.0, 1e6]), (25.0, 1.0), (0.0 + 1.0 * (5.0 * (1.0 - S) - 0.0)) * (1.0 - 1e-12)),
+    ]
+    for slot, norms, gaps, want in cases:
+        got = _slot_bound(y, keys, slot, alpha, norms, zero)
+        assert got == want, slot
+        assert got == _bound(np.array(gaps), alpha, norms, zero, True)
 
 
 def test_a_search_started_from_any_node_gives_the_same_two_ties_to_the_lower_index():

@@ -39,8 +39,9 @@ second best ``d_2`` (the widening is far above the rounding of the root and the 
 whole bound would too, and the same keys are ruled out without a root. *Projected
 keys* carry float32 rounding: each block's root is taken down by :data:`SLACK` (relative, and per
 unit of the input's and the largest node's norm of that block), ten times the errors (below
-1e-6), and a bound must exceed the second best by a relative 1e-12; their block-0 gap is cut
-the same way, by :func:`_reach0` (that term inverted). A node skipped is then
+1e-6), and a bound must exceed the second best by a relative 1e-12; a dirty key's block-0 gap
+is cut the same way, by :func:`_reach0` (that term inverted), while a leaf's slots are bounded
+whole, without a branch. A node skipped is then
 farther than the second best: neither of the two best, ties included.
 """
 
@@ -158,28 +159,6 @@ def _key_bound(y, keys, s, g, alpha, norms, maxnorm, projected):
 
 
 @numba.njit(cache=True, inline="always")
-def _slot_bound(y, keys, s, g, reach0, alpha, norms, maxnorm):
-    """A projected slot's bound, its blocks read from ``keys[b, s]`` (block-major: a leaf's block-0
-    coordinates lie together), block 0 alone first: beyond ``reach0`` (its squared gap past which
-    its own term exceeds the second best) the others are not read."""
-    kc = keys.shape[2]
-    acc = 0.0
-    for c in range(kc):
-        diff = y[c] - np.float64(keys[0, s, c])
-        acc += diff * diff
-    if acc > reach0 and acc < math.inf:
-        return math.inf
-    g[0] = acc
-    for b in range(1, g.shape[0]):
-        acc = 0.0
-        for c in range(kc):
-            diff = y[b * kc + c] - np.float64(keys[b, s, c])
-            acc += diff * diff
-        g[b] = acc
-    return _bound(g, alpha, norms, maxnorm, True)
-
-
-@numba.njit(cache=True, inline="always")
 def _reach_blocks(best3, alpha0):
     """Keys that are the blocks: the squared position gap past which the position's term alone,
     ``alpha_0 sqrt(g)`` as computed, exceeds ``best3`` (widened by a relative 1e-9 over the
@@ -205,6 +184,22 @@ def _gap0(y, keys, s, kc):
         diff = y[c] - np.float64(keys[s, c])
         acc += diff * diff
     return acc
+
+
+@numba.njit(cache=True, inline="always")
+def _slot_bound(y, keys, s, alpha, norms, maxnorm):
+    """A projected slot's bound, its blocks read from ``keys[b, s]`` (block-major: a leaf's block-0
+    coordinates lie together), every block summed and no branch taken: :func:`_bound`'s value."""
+    kc = keys.shape[2]
+    total = 0.0
+    for b in range(keys.shape[0]):
+        acc = 0.0
+        for c in range(kc):
+            diff = y[b * kc + c] - np.float64(keys[b, s, c])
+            acc += diff * diff
+        r = math.sqrt(acc) * (1.0 - SLACK) - SLACK * (norms[b] + maxnorm[b])
+        total += alpha[b] * max(r, 0.0) if acc < math.inf else 0.0
+    return total * (1.0 - 1e-12)
 
 
 @numba.njit(cache=True, inline="always")
@@ -264,7 +259,6 @@ def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, sno
         t = stack[top]
         if bounds[top] > best[3]:
             continue
-        reach0 = _reach(best[3], alpha, norms, maxnorm, projected)
         if t < L - 1:
             c1, c2 = 2 * t + 1, 2 * t + 2
             g1 = _box_bound(y, lo, hi, c1, g, alpha, norms, maxnorm, projected)
@@ -278,12 +272,15 @@ def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, sno
         # a leaf: its members' bounds first, from contiguous keys or their positions (loads that
         # do not wait on one another), then the members within the bar measured in full
         m = 0
+        reach0 = _reach(best[3], alpha, norms, maxnorm, projected)
         for s in range(lstart[t - (L - 1)], lstart[t - (L - 2)]):
             j = snode[s]
             if j < 0:
                 continue
-            if projected:
-                bound = _slot_bound(y, keys, s, g, reach0, alpha, norms, maxnorm)
+            if projected:  # no branch: which slots pass is a coin toss, a miss costs more than a block
+                near[m] = j
+                m += _slot_bound(y, keys, s, alpha, norms, maxnorm) <= best[3]
+                continue
             else:  # node_dist's own first terms: the position's, then (within the bar) the first context's
                 acc = 0.0
                 for c in range(d):
