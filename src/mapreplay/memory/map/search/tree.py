@@ -272,7 +272,7 @@ def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, sno
         # a leaf: its members' bounds first, from contiguous keys or their positions (loads that
         # do not wait on one another), then the members within the bar measured in full
         m = 0
-        reach0 = _reach(best[3], alpha, norms, maxnorm, projected)
+        reach0 = math.inf if projected else _reach_blocks(best[3], alpha[0])  # (projected: no cut)
         for s in range(lstart[t - (L - 1)], lstart[t - (L - 2)]):
             j = snode[s]
             if j < 0:
