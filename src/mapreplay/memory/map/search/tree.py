@@ -119,15 +119,21 @@ def _gap(y, a, b):
 
 
 @numba.njit(cache=True, inline="always")
+def _projected_term(g, b, alpha, norms, maxnorm):
+    """Projected keys: block b's term of a bound from its squared gap ``g``, its root taken down by
+    the slack; 0 for a key that overflowed float32 (no bound from it). No branch: r's sign is a
+    coin toss near the input."""
+    r = math.sqrt(g) * (1.0 - SLACK) - SLACK * (norms[b] + maxnorm[b])
+    return alpha[b] * max(r, 0.0) if g < math.inf else 0.0
+
+
+@numba.njit(cache=True, inline="always")
 def _bound(g, alpha, norms, maxnorm, projected):
     """The lower bound of a box's or a key's ``dist_j`` from its blocks' squared gaps ``g``."""
     total = 0.0
     for b in range(g.shape[0]):
         if projected:
-            if not g[b] < math.inf:
-                continue  # a key that overflowed float32: no bound from it
-            r = math.sqrt(g[b]) * (1.0 - SLACK) - SLACK * (norms[b] + maxnorm[b])
-            total += alpha[b] * max(r, 0.0)  # (no branch: r's sign is a coin toss near the input)
+            total += _projected_term(g[b], b, alpha, norms, maxnorm)
         else:
             total += alpha[b] * math.sqrt(g[b])
     return total * (1.0 - 1e-12) if projected else total
@@ -146,15 +152,13 @@ def _box_bound(y, lo, hi, t, g, alpha, norms, maxnorm, projected):
 
 
 @numba.njit(cache=True, inline="always")
-def _key_bound(y, keys, s, g, alpha, norms, maxnorm, projected):
-    """A dirty key's bound (its copy: one row of ``k`` coordinates)."""
+def _key_bound(y, keys, s, g0, g, alpha, norms, maxnorm, projected):
+    """A dirty key's bound (its copy: one row of ``k`` coordinates), its block-0 gap ``g0`` given
+    (:func:`_row_gap`, summed once)."""
     m = y.shape[0] // g.shape[0]
-    for b in range(g.shape[0]):
-        acc = 0.0
-        for c in range(b * m, (b + 1) * m):
-            diff = y[c] - np.float64(keys[s, c])
-            acc += diff * diff
-        g[b] = acc
+    g[0] = g0
+    for b in range(1, g.shape[0]):
+        g[b] = _row_gap(y, keys, s, b * m, m)
     return _bound(g, alpha, norms, maxnorm, projected)
 
 
@@ -177,10 +181,10 @@ def _reach(best3, alpha, norms, maxnorm, projected):
 
 
 @numba.njit(cache=True, inline="always")
-def _gap0(y, keys, s, kc):
-    """A dirty key's squared block-0 gap, as :func:`_key_bound` sums it."""
+def _row_gap(y, keys, s, a, m):
+    """A dirty key's squared gap over coordinates ``a .. a + m - 1`` (one block), summed in order."""
     acc = 0.0
-    for c in range(kc):
+    for c in range(a, a + m):
         diff = y[c] - np.float64(keys[s, c])
         acc += diff * diff
     return acc
@@ -197,8 +201,7 @@ def _slot_bound(y, keys, s, alpha, norms, maxnorm):
         for c in range(kc):
             diff = y[b * kc + c] - np.float64(keys[b, s, c])
             acc += diff * diff
-        r = math.sqrt(acc) * (1.0 - SLACK) - SLACK * (norms[b] + maxnorm[b])
-        total += alpha[b] * max(r, 0.0) if acc < math.inf else 0.0
+        total += _projected_term(acc, b, alpha, norms, maxnorm)
     return total * (1.0 - 1e-12)
 
 
@@ -244,10 +247,10 @@ def tree_search(T, w, ctx32, ctx16, half, alpha, A, maxnorm, lo, hi, lstart, sno
     kc = y.shape[0] // B
     reach = _reach(best[3], alpha, norms, maxnorm, projected)
     for m in range(n_dirty - 1, -1, -1):
-        g0 = _gap0(y, dkeys, m, kc)
+        g0 = _row_gap(y, dkeys, m, 0, kc)
         if g0 > reach and g0 < math.inf:
             continue
-        if _key_bound(y, dkeys, m, g, alpha, norms, maxnorm, projected) <= best[3]:
+        if _key_bound(y, dkeys, m, g0, g, alpha, norms, maxnorm, projected) <= best[3]:
             consider(dirty[m], T, w, ctx32, ctx16, half, alpha, best)
             reach = _reach(best[3], alpha, norms, maxnorm, projected)
     L = 1 << depth
