@@ -8,7 +8,10 @@ starts an episode where a state is not the previous ``next_state``), twice:
 
 1. **add, GWR-R against the FIFO**: each transition goes to the map and then to a FIFO, each
    ``add`` timed on its own, so both see the same load; every ``--every`` inputs a row: the map's
-   nodes and search cells, the mean ``add`` of each and their ratio.
+   nodes and search cells, the mean ``add`` of each and their ratio. With ``--evict-mb N``, N MB
+   are written before each ``add`` (of either memory), so each starts with cold caches, as in a
+   training loop, where a gradient step runs between two ``add`` calls (the map's search reads
+   scattered boxes, keys and nodes, which back to back stay in the caches).
 2. **where the time goes**, a second map fed the same transitions (so the same map): the compiled
    calls inside ``add`` timed (the input kernel ``step``; the input checks' kernel), and the Python
    left (an ``add``'s time minus its compiled parts, the timer's own cost taken off); and, every
@@ -148,18 +151,23 @@ def add_vs_fifo(stream: tuple[np.ndarray, ...], n: int, args: argparse.Namespace
     S, A, S2, R, D = stream
     m, fifo = new_map(S, A, args), FIFOReplay(S.shape[1], A.shape[1], max(n, 1))
     clock = time.perf_counter
-    print(f"\n1. add, GWR-R against the FIFO (µs, mean over each block of {args.every} transitions)")
+    junk = np.zeros(args.evict_mb * (1 << 20) // 8) if args.evict_mb else None
+    cold = f"; {args.evict_mb} MB written before each add" if args.evict_mb else ""
+    print(f"\n1. add, GWR-R against the FIFO (µs, mean over each block of {args.every} transitions{cold})")
     print(f"{'inputs':>8} {'nodes':>8} {'cells':>6} {'GWR-R add':>10} {'FIFO add':>9} {'ratio':>6}")
     tg = tf = bg = bf = 0.0
     for i in range(n):
         s, a, s2, r, d = S[i], A[i], S2[i], float(R[i]), float(D[i])
+        if junk is not None:  # the caches taken from the map, as a training step would
+            np.add(junk, 1.0, out=junk)
         t0 = clock()
         m.add(s, a, s2, r, d)
+        bg += clock() - t0
+        if junk is not None:
+            np.add(junk, 1.0, out=junk)
         t1 = clock()
         fifo.add(s, a, s2, r, d)
-        t2 = clock()
-        bg += t1 - t0
-        bf += t2 - t1
+        bf += clock() - t1
         if (i + 1) % args.every == 0 or i + 1 == n:
             k = (i % args.every) + 1
             print(f"{i + 1:>8} {len(m):>8} {m.cells.n_cells:>6} {1e6 * bg / k:>10.1f} {1e6 * bf / k:>9.1f} "
@@ -253,11 +261,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sample", type=int, default=16, help="time the search alone on every this-th input")
     p.add_argument("--brute-from", type=int, default=10_000, help="nodes from which searches are timed")
     p.add_argument("--passes", default="12", choices=["1", "2", "12"], help="which passes to run")
+    p.add_argument(
+        "--evict-mb",
+        type=int,
+        default=0,
+        help="pass 1: MB written before each add: cold caches, as in training (0: off)",
+    )
     args = p.parse_args(argv)
     if not args.path.is_file():
         p.error(f"{args.path} is not a file")
     if args.every < 1 or args.steps < 0 or args.sample < 1:
         p.error("--every and --sample must be at least 1 and --steps non-negative")
+    if not 0 <= args.evict_mb <= 4096:
+        p.error(f"--evict-mb must be 0 (off) to 4096 MB, not {args.evict_mb}")
     limit_threads(1)
     try:
         stream = load_stream(args.path)

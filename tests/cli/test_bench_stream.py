@@ -61,3 +61,21 @@ def test_a_file_without_a_stream_is_refused(tmp_path, capsys):
     np.savez(tmp_path / "x.npz", w=np.zeros(3))
     assert main(["bench", "stream", str(tmp_path / "x.npz")]) == 2
     assert "expected the arrays states, actions, next_states, rewards" in capsys.readouterr().err
+
+
+def test_caches_evicted_before_each_add_leave_the_map_as_it_was(tmp_path, capsys):
+    """``--evict-mb`` writes that much before each add (cold caches, as in a training loop): the
+    header says so, and the map grows as without it."""
+    cold = ["--evict-mb", "1", "--passes", "1"]
+    assert main(["bench", "stream", str(_fifo_file(tmp_path)), "--activation-threshold", "0.55",
+                 "--habituation-threshold", "1.0", "--every", "2", *cold]) == 0  # fmt: skip
+    lines = capsys.readouterr().out.splitlines()
+    header = "1. add, GWR-R against the FIFO (µs, mean over each block of 2 transitions"
+    assert lines[2] == header + "; 1 MB written before each add)"
+    assert [tuple(line.split()[:3]) for line in lines[4:6]] == [("2", "4", "1"), ("3", "6", "1")]
+    assert "map 6 nodes" in lines[6]
+
+
+def test_a_negative_eviction_is_refused(tmp_path, capsys):
+    assert main(["bench", "stream", str(_fifo_file(tmp_path)), "--evict-mb", "-1"]) == 2
+    assert "--evict-mb must be 0 (off) to 4096 MB, not -1" in capsys.readouterr().err
