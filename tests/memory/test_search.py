@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from brute import top2
 from mapreplay import GWRReplay
 from mapreplay.memory.map.search import MIN_SPLIT
+from mapreplay.memory.map.search.cells import nearest_cell
 from mapreplay.memory.map.search.distance import brute_force, distances
 
 F32 = np.float32
@@ -258,3 +259,63 @@ def test_invariants_every_node_in_one_cell_and_radii_bound_it(seed, a_t, eps_b, 
     assert mem.cells.covers(mem._nodes(), n)  # every block of every node within its cell's radius
     for target in _queries(mem, rng, 5, scale):
         assert mem._bmus(target) == top2(mem._dist(target, slice(0, n)), None)
+
+
+def _nearest_by_one_cell_at_a_time(T: np.ndarray, centres: np.ndarray, n_cells: int) -> int:
+    """Every cell's root of its squares summed in coordinate order; the lowest index of the least."""
+    roots = []
+    for c in range(n_cells):
+        s = 0.0
+        for i in range(T.shape[1]):
+            s += (T[0, i] - centres[0, c, i]) ** 2
+        roots.append(math.sqrt(s))
+    return min(range(n_cells), key=lambda c: (roots[c], c))
+
+
+@pytest.mark.parametrize("first", [0, 1, 3, 4, 5, 8])
+def test_the_nearest_cell_is_the_lowest_of_equals_in_a_group_of_four_or_after(first):
+    """Cells ``first`` and ``first + 3`` tie at root 5 (3-4-0 and 0-0-5 away), the others are
+    farther: the lower wins, in one group of four, across two, or in the cells after the groups."""
+    T = np.zeros((1, 3))
+    centres = np.full((1, 12, 3), 9.0)
+    centres[0, first] = (3.0, 4.0, 0.0)
+    centres[0, first + 3] = (0.0, 0.0, 5.0)
+    assert nearest_cell(T, centres, 12) == first
+    centres[0, first, 0] = 3.0 + 1e-9  # now the other alone
+    assert nearest_cell(T, centres, 12) == first + 3
+
+
+def test_the_nearest_cell_of_equal_roots_from_unequal_squares_is_the_lower():
+    """5² + (6e-8)² is the float after 25, and its root is 5.0, as 25's is: cells 0 and 1 tie by
+    their roots whichever holds the larger square, and cell 0 wins."""
+    after = np.nextafter(25.0, 26.0)
+    assert 5.0**2 + 6e-8**2 == after and math.sqrt(after) == 5.0
+    T = np.zeros((1, 2))
+    for near, far in (((5.0, 6e-8), (5.0, 0.0)), ((5.0, 0.0), (5.0, 6e-8))):
+        centres = np.zeros((1, 5, 2))
+        centres[0, :] = 7.0
+        centres[0, 0], centres[0, 1] = near, far
+        assert nearest_cell(T, centres, 5) == 0
+        centres[0, 4], centres[0, 1] = far, (7.0, 0.0)  # the same in the cell after the group
+        centres[0, 0] = (7.0, 0.0)
+        centres[0, 3] = near
+        assert nearest_cell(T, centres, 5) == 3
+
+
+def test_the_nearest_cell_of_an_input_whose_squares_overflow_is_cell_0():
+    """Every root inf (or nan): a strict ``<`` takes none, and cell 0 is kept, as before."""
+    centres = np.zeros((1, 6, 2))
+    assert nearest_cell(np.full((1, 2), 1e200), centres, 6) == 0
+    assert nearest_cell(np.full((1, 2), np.nan), centres, 6) == 0
+    centres[0, 5] = 1e200
+    assert nearest_cell(np.full((1, 2), 1e200), centres, 6) == 5
+
+
+@pytest.mark.parametrize("d", [1, 4, 5, 17])
+def test_the_nearest_cell_is_one_cell_at_a_times_on_random_cells(d):
+    rng = np.random.default_rng(d)
+    for trial in range(300):
+        n_cells = int(rng.integers(1, 40))
+        centres = np.round(rng.normal(size=(2, n_cells + 3, d)), int(rng.integers(0, 3)))
+        T = np.round(rng.normal(size=(2, d)), 1)
+        assert nearest_cell(T, centres, n_cells) == _nearest_by_one_cell_at_a_time(T, centres, n_cells), trial

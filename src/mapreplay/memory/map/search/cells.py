@@ -62,19 +62,49 @@ def _cell_bound(T, centres, radii, alpha, c, first_block):
     return bound
 
 
+@numba.njit(cache=True, inline="always")
+def _take(c, s, nearest, nearest_e, best_s):
+    """Cell c, of squared distance s, against the nearest so far (its root ``nearest_e`` and its
+    square ``best_s``): a root only below that square, since a square at or above it has a root
+    at or above the nearest's (the root is monotone), which a strict ``<`` never takes."""
+    if s < best_s:
+        e = math.sqrt(s)
+        if e < nearest_e:
+            return c, e, s
+    return nearest, nearest_e, best_s
+
+
 @numba.njit(cache=True)
 def nearest_cell(T, centres, n_cells):
     """The cell whose position centre is nearest the input (the lowest of equals): where a node
-    inserted for it goes."""
-    nearest, nearest_e = 0, math.inf
-    for c in range(n_cells):
+    inserted for it goes. Four cells at a time: four independent sums, so that one cell's chain
+    of additions does not wait on another's. Each is summed in coordinate order, and the cells are
+    taken in index order, as a pass one cell at a time would: the same roots, the same cell."""
+    d = T.shape[1]
+    nearest, nearest_e, best_s = 0, math.inf, math.inf
+    c = 0
+    while c + 4 <= n_cells:
+        s0 = s1 = s2 = s3 = 0.0
+        for i in range(d):
+            t = T[0, i]
+            e0, e1 = t - centres[0, c, i], t - centres[0, c + 1, i]
+            e2, e3 = t - centres[0, c + 2, i], t - centres[0, c + 3, i]
+            s0 += e0 * e0
+            s1 += e1 * e1
+            s2 += e2 * e2
+            s3 += e3 * e3
+        nearest, nearest_e, best_s = _take(c, s0, nearest, nearest_e, best_s)
+        nearest, nearest_e, best_s = _take(c + 1, s1, nearest, nearest_e, best_s)
+        nearest, nearest_e, best_s = _take(c + 2, s2, nearest, nearest_e, best_s)
+        nearest, nearest_e, best_s = _take(c + 3, s3, nearest, nearest_e, best_s)
+        c += 4
+    while c < n_cells:
         s = 0.0
-        for i in range(T.shape[1]):
+        for i in range(d):
             diff = T[0, i] - centres[0, c, i]
             s += diff * diff
-        e = math.sqrt(s)
-        if e < nearest_e:
-            nearest, nearest_e = c, e
+        nearest, nearest_e, best_s = _take(c, s, nearest, nearest_e, best_s)
+        c += 1
     return nearest
 
 
