@@ -23,6 +23,7 @@ def compile_kernels() -> float:
     (about a second once the kernels are cached)."""
     from mapreplay.memory.coverage import CoverageReplay
     from mapreplay.memory.gwr import GWRReplay
+    from mapreplay.memory.map.search.treeops import kept_keys
 
     t0 = time.perf_counter()
     # states that fill their 4 dimensions, as an agent's do (its cells then prune little, so the
@@ -39,4 +40,7 @@ def compile_kernels() -> float:
     for t in range(600):
         cov.add(states[t], [0.0], states[t + 1], 0.0, False)
     cov.sample(8)
+    # the rebuild of a tree of projected keys (d > 8) from the keys it keeps, which a 4-d map never takes
+    keys, rows = np.zeros((2, 1, 8), np.float32), np.zeros((1, 16), np.float32)
+    kept_keys(1, np.zeros(1, np.int32), keys, rows, rows.copy())
     return time.perf_counter() - t0

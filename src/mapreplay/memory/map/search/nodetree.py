@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from mapreplay.memory.map.search.tree import key_of
-from mapreplay.memory.map.search.treeops import LEAF, LEAF_PROJECTED, build, keys_of
+from mapreplay.memory.map.search.treeops import LEAF, LEAF_PROJECTED, build, kept_keys, keys_of
 
 POSITION_KEYS = 8  # up to this d a key is made of its blocks themselves; beyond, projected
 COMPONENTS = 8  # a projected block's coordinates in a key
@@ -147,12 +147,9 @@ class NodeTree:
             Y = np.zeros((n, self.k), np.float32)
             keys_of(n, w, ctx32, ctx16, half, self.A, self.maxnorm, Y)
             self.n_at = max(n, 1)
-        else:  # the keys as they are: the tree's slots, then the dirty list
-            slot = self.spos[:n]
-            inside = slot >= 0
+        else:  # the keys as they are: the tree's slots, then the dirty list (one compiled pass)
             Y = np.zeros((n, self.k), np.float32)
-            Y[inside] = self.keys[:, slot[inside]].transpose(1, 0, 2).reshape(-1, self.k)
-            Y[~inside] = self.dkeys[-2 - slot[~inside]]
+            kept_keys(n, self.spos, self.keys, self.dkeys, Y)
         self.depth = int(math.floor(math.log2(n / self.leaf))) if n >= 2 * self.leaf else 0
         L = 1 << self.depth
         if self.lo.shape[0] != 2 * L - 1:

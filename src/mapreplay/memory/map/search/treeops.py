@@ -49,6 +49,21 @@ def keys_of(n, w, ctx32, ctx16, half, A, maxnorm, Y):
 
 
 @numba.njit(cache=True)
+def kept_keys(n, spos, keys, dkeys, Y):
+    """Every node's key as the tree keeps it (projected keys), into row j of ``Y``: its slot's
+    (``keys[b, slot]``, block by block) or its dirty list entry's copy."""
+    B, kc = keys.shape[0], keys.shape[2]
+    for j in range(n):
+        p = spos[j]
+        if p >= 0:
+            for b in range(B):
+                for c in range(kc):
+                    Y[j, b * kc + c] = keys[b, p, c]
+        else:
+            Y[j] = dkeys[-2 - p]
+
+
+@numba.njit(cache=True)
 def build(ids, Y, depth, weight, lo, hi, lstart, snode, spos, keys):
     """The tree of ``2^depth`` leaves over nodes ``ids`` with keys ``Y`` (float32, a row each; both
     reordered in place): median splits along the widest side of each subtree's region (each
