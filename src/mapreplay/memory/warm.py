@@ -3,7 +3,7 @@
 The map's kernels (one compiled input, the cells, the node tree, the samplers, the coverage
 memory's brute-force pass) are compiled on their first call and cached beside their source (or in
 numba's user cache where that is not writable), so only the first run after an install pays for
-it: 40 to 49 s in a fresh clone's ``make setup`` with nothing else running, 76 s beside another
+it: 40 to 55 s in a fresh clone's ``make setup`` with nothing else running, 74 to 76 s beside another
 install, 90 to 109 s beside two training runs (measured on this project's 2-core machines; about a
 second once cached). Inside a run that time would be counted as the memory's ``add``, and a first
 ``mapreplay compare`` would report GWR-R's memory time several times what it is from then on.
